@@ -1,0 +1,108 @@
+r"""Gauges of surface independence and time derivatives for tangential vector fields.
+
+A gauge says how a field q is carried along when the surface is deformed by W; it enters the
+total variation through the injected term (eq:deformation_transport_vector, eq:L2Grad_weak)
+
+    <dE/dX, W> = <dE/dX|_partial, W> + <dE/dq, Psi[X, W] q>,
+
+and the time derivative of the flow (eq:time_derivatives_vector) is
+
+    D_t q = qdot - Phi[X, V] q ,          qdot = P d/dt q  (material derivative),
+
+with G = G[X, W] (or G[X, V]), S = sym G, A = skew G (tab:gradients_of_W):
+
+    name        gauge (def.)                Psi      time derivative       Phi
+    material    eth_S q = 0  (goi_vector)   0        qdot                  0
+    upper       eth^# q = 0  (upper_goi)    G        upper-convected       G
+    lower       eth^b q = 0  (lower_goi)    -G^T     lower-convected       -G^T
+    jaumann     eth_J q = 0  (jauman_goi)   A        Jaumann (corotational) A
+
+The energy rate along the flow is (eq:dissipation)
+
+    dE/dt = -lambda ||grad_L2 E||^2 + <dE/dq, (Phi - Psi)[X, V] q>,
+
+so a gauge and a time derivative of the same name (a consistent pair) dissipate.
+Zero operators are ``None``: the material gauge injects no term at all.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import ufl
+
+from .registry import Registry
+
+
+@dataclass(frozen=True)
+class VectorTransport:
+    """One row of the tables: a linear map G -> Psi (or Phi), None for the zero map."""
+
+    name: str
+    symbol: str
+    label: str
+    operator: Callable[[object], Optional[object]]
+
+    def apply(self, G, q):
+        """Psi[G] q as a UFL vector, or None if Psi = 0."""
+        M = self.operator(G)
+        return None if M is None else M * q
+
+
+def _material(G):
+    return None
+
+
+def _upper(G):
+    return G
+
+
+def _lower(G):
+    return -G.T
+
+
+def _jaumann(G):
+    return ufl.skew(G)
+
+
+_ROWS = [
+    ("material", "eth_S", "material", _material),
+    ("upper", "eth^#", "upper-convected", _upper),
+    ("lower", "eth^b", "lower-convected", _lower),
+    ("jaumann", "eth_J", "Jaumann", _jaumann),
+]
+
+#: Gauges of surface independence (Psi in eq:L2Grad_weak).
+GAUGES = Registry("vector gauge")
+#: Time derivatives D_t q = qdot - Phi q (eq:time_derivatives_vector).
+TIME_DERIVATIVES = Registry("vector time derivative")
+for _name, _sym, _label, _op in _ROWS:
+    GAUGES.register(VectorTransport(_name, _sym, f"{_label} gauge", _op))
+    TIME_DERIVATIVES.register(VectorTransport(_name, f"D_{_sym}", f"{_label} time derivative", _op))
+
+
+def injected_gauge_term(gauge: VectorTransport, geo, mu, q, W):
+    r"""<mu, Psi[X, W] q> per unit area (mu ~ dE/dq), or None for the material gauge."""
+    Psi_q = gauge.apply(geo.G(W), q)
+    return None if Psi_q is None else ufl.inner(mu, Psi_q)
+
+
+def convective_term(time_derivative: VectorTransport, geo, q, V):
+    r"""Phi[X, V] q (a UFL vector), or None for the material time derivative."""
+    return time_derivative.apply(geo.G(V), q)
+
+
+def rate_mismatch_operator(gauge: VectorTransport, time_derivative: VectorTransport, geo, V):
+    r"""(Phi - Psi)[X, V] (tab:gauge_vs_time_derivative), or None if identically zero.
+
+    Zero for every consistent pair, by construction and not by cancellation in UFL.
+    """
+    if gauge.name == time_derivative.name:
+        return None
+    G = geo.G(V)
+    Phi, Psi = time_derivative.operator(G), gauge.operator(G)
+    if Phi is None:
+        return -Psi
+    if Psi is None:
+        return Phi
+    return Phi - Psi

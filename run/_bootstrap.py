@@ -1,0 +1,76 @@
+"""Entry-point plumbing shared by ``python3 -m run``, ``run.batch`` and ``run.bench``.
+
+* The dependencies are Debian packages of the system Python (/usr/bin/python3). If the
+  ``python3`` that started us cannot import dolfinx (e.g. a pyenv Python first on PATH), we
+  re-execute the same command with /usr/bin/python3, so ``python3 -m run ...`` works either way.
+* PETSc options on the command line (``-gf_ts_type bdf``, ``-log_view``) are separated from our
+  own arguments and handed to ``petsc4py.init`` before dolfinx is imported.
+"""
+from __future__ import annotations
+
+import importlib.util
+import logging
+import os
+import sys
+from pathlib import Path
+
+SYSTEM_PYTHON = "/usr/bin/python3"
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def ensure_system_python(module: str):
+    if importlib.util.find_spec("dolfinx") is not None:
+        return
+    if os.path.realpath(sys.executable) != os.path.realpath(SYSTEM_PYTHON) and \
+            os.path.exists(SYSTEM_PYTHON):
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [p for p in
+                                             env.get("PYTHONPATH", "").split(os.pathsep) if p])
+        os.execve(SYSTEM_PYTHON, [SYSTEM_PYTHON, "-m", module] + sys.argv[1:], env)
+    sys.stderr.write("gaugeflow: error: dolfinx is not installed for this Python; run "
+                     "./run/tests or ./run/demo once (they install the Debian packages), then "
+                     f"use {SYSTEM_PYTHON}\n")
+    sys.exit(2)
+
+
+def split_petsc_args(argv: list[str], value_options: set[str]):
+    """(our arguments, PETSc arguments). PETSc options start with a single '-' and a letter;
+    a following token that is not an option is their value. ``value_options`` are our own
+    options that take a value (so their values are never mistaken for PETSc's)."""
+    ours, petsc = [], []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a in value_options and i + 1 < len(argv):
+            ours += [a, argv[i + 1]]
+            i += 2
+            continue
+        if len(a) > 1 and a[0] == "-" and a[1].isalpha() and a not in ("-h",):
+            petsc.append(a)
+            if i + 1 < len(argv) and not _looks_like_option(argv[i + 1]):
+                petsc.append(argv[i + 1])
+                i += 1
+        else:
+            ours.append(a)
+        i += 1
+    return ours, petsc
+
+
+def _looks_like_option(a: str) -> bool:
+    if not a.startswith("-") or len(a) < 2:
+        return False
+    try:
+        float(a)
+        return False  # a negative number is a value
+    except ValueError:
+        return True
+
+
+def init_petsc(prog: str, petsc_args: list[str]):
+    import petsc4py
+    petsc4py.init([prog] + petsc_args)
+    import dolfinx  # noqa: F401  (after petsc4py.init, on purpose)
+    # cffi/setuptools reset the root logger to INFO while compiling forms; silence INFO globally
+    logging.disable(logging.INFO)
+    for name in ("ffcx", "UFL", "ufl", "dolfinx"):
+        logging.getLogger(name).setLevel(logging.WARNING)

@@ -1,0 +1,147 @@
+"""Every DOLFINx 0.5.2 (Debian 12) <-> 0.9.0 (Debian 13) difference the project touches.
+
+Nothing else in the project branches on the DOLFINx version: meshes, elements, function
+spaces, PETSc views of functions, form compilation options, geometry dofmaps and
+``fem.Expression`` go through here. The differences themselves are listed, with the tests
+that established them, in ``shared/docs/dolfinx-versions.md``.
+"""
+from __future__ import annotations
+
+import numpy as np
+import ufl
+import dolfinx
+from dolfinx import fem
+from mpi4py import MPI
+
+DFX = tuple(int(v) for v in dolfinx.__version__.split(".")[:2])
+OLD = DFX < (0, 7)  # 0.5.x API (Debian 12)
+
+if not OLD:
+    import basix.ufl
+
+
+def create_mesh(comm: MPI.Comm, cells: np.ndarray, x: np.ndarray, cell_name: str, gdim: int):
+    """Distributed affine mesh from rank-0 arrays (other ranks pass nothing).
+
+    ``cells`` (num_cells, nv) int64 and ``x`` (num_points, gdim) are read on rank 0 only.
+    """
+    nv = {"interval": 2, "triangle": 3}[cell_name]
+    if comm.rank != 0:
+        cells = np.empty((0, nv), dtype=np.int64)
+        x = np.empty((0, gdim), dtype=np.float64)
+    cells = np.asarray(cells, dtype=np.int64)
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if OLD:
+        cell = ufl.Cell(cell_name, geometric_dimension=gdim)
+        domain = ufl.Mesh(ufl.VectorElement("Lagrange", cell, 1))
+        return dolfinx.mesh.create_mesh(comm, cells, x, domain)
+    domain = ufl.Mesh(basix.ufl.element("Lagrange", cell_name, 1, shape=(gdim,)))
+    return dolfinx.mesh.create_mesh(comm, cells, x, domain)
+
+
+def element(mesh, family: str, degree: int, shape: tuple[int, ...] = ()):
+    """A (blocked) finite element on the mesh's cell, manifold meshes included."""
+    if OLD:
+        cell = mesh.ufl_cell()
+        if shape == ():
+            return ufl.FiniteElement(family, cell, degree)
+        if len(shape) == 1:
+            return ufl.VectorElement(family, cell, degree, dim=shape[0])
+        return ufl.TensorElement(family, cell, degree, shape=shape)
+    return basix.ufl.element(family, mesh.basix_cell(), degree, shape=shape if shape else None)
+
+
+def mixed_element(elements):
+    if OLD:
+        return ufl.MixedElement(list(elements))
+    return basix.ufl.mixed_element(list(elements))
+
+
+def function_space(mesh, el):
+    if OLD:
+        return fem.FunctionSpace(mesh, el)
+    return fem.functionspace(mesh, el)
+
+
+def petsc_vec(f: fem.Function):
+    """The ghosted PETSc Vec sharing memory with ``f`` (keep ``f`` alive while it is used)."""
+    return f.vector if OLD else f.x.petsc_vec
+
+
+def compile_form(a, jit_options: dict | None = None):
+    """``fem.form`` with the keyword names of the installed version."""
+    jit = dict(jit_options or {})
+    if OLD:
+        return fem.form(a, jit_params=jit)
+    return fem.form(a, jit_options=jit)
+
+
+def geometry_dofmap(mesh) -> np.ndarray:
+    """(num_cells_local + ghosts, nodes_per_cell) array of geometry node indices."""
+    dm = mesh.geometry.dofmap
+    if OLD:
+        n = dm.num_nodes
+        return np.asarray(dm.array, dtype=np.int32).reshape(n, -1)
+    return np.asarray(dm)
+
+
+def cell_dofs(V, c: int) -> np.ndarray:
+    return V.dofmap.cell_dofs(c)
+
+
+def interpolation_points(V) -> np.ndarray:
+    ip = V.element.interpolation_points
+    return ip() if callable(ip) else ip
+
+
+def ufl_degree(V) -> int:
+    d = V.ufl_element().degree
+    return d() if callable(d) else d
+
+
+def num_cells_local(mesh, ghosts: bool = False) -> int:
+    tdim = mesh.topology.dim
+    im = mesh.topology.index_map(tdim)
+    return im.size_local + (im.num_ghosts if ghosts else 0)
+
+
+def original_cell_index(mesh) -> np.ndarray:
+    return np.asarray(mesh.topology.original_cell_index)
+
+
+def expression(expr, points: np.ndarray):
+    return fem.Expression(expr, points)
+
+
+def eval_expression(e, mesh, cells: np.ndarray) -> np.ndarray:
+    if OLD:
+        return e.eval(cells)
+    return e.eval(mesh, cells)
+
+
+def versions() -> dict:
+    """Versions of everything the numbers depend on, for summary.json."""
+    import sys
+    import petsc4py
+    from petsc4py import PETSc
+    import mpi4py
+    out = {
+        "python": sys.version.split()[0],
+        "dolfinx": dolfinx.__version__,
+        "ufl": getattr(ufl, "__version__", "?"),
+        "petsc": ".".join(str(v) for v in PETSc.Sys.getVersion()),
+        "petsc4py": petsc4py.__version__,
+        "mpi4py": mpi4py.__version__,
+        "numpy": np.__version__,
+    }
+    for mod in ("basix", "ffcx"):
+        try:
+            out[mod] = __import__(mod).__version__
+        except Exception:  # pragma: no cover - informational only
+            pass
+    try:
+        with open("/etc/debian_version") as fh:
+            out["debian"] = fh.read().strip()
+    except OSError:
+        pass
+    return out

@@ -1,0 +1,131 @@
+"""Pictures: energy against time (log time axis, like the paper's fig:experiment) and the
+deformed surface with its grid lines and the field at the snapshot times."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+COLORS = {"material": "tab:green", "upper": "tab:red", "lower": "tab:blue",
+          "jaumann": "tab:orange"}
+
+
+def energy_plot(path, curves: dict[str, dict], title: str = ""):
+    """curves: label -> energy.csv columns (t, dt, energy, rate_measured, rate_predicted...).
+
+    Top: E(t) on a log time axis with the accepted steps as dots; middle: step sizes;
+    bottom: the energy-law check |measured - predicted| / |predicted| per step.
+    """
+    fig, axes = plt.subplots(3, 1, figsize=(7, 9), sharex=True,
+                             gridspec_kw={"height_ratios": [3, 1.3, 1.3]})
+    for label, c in curves.items():
+        t, E = c["t"], c["energy"]
+        sel = t > 0
+        color = COLORS.get(label.split()[0].split("/")[0], None)
+        axes[0].plot(t[sel], E[sel], "-", color=color, label=label)
+        axes[0].plot(t[sel], E[sel], ".", color="gray", alpha=0.35, ms=3)
+        axes[1].loglog(t[sel], c["dt"][sel], ".-", color=color, ms=2, lw=0.8)
+        pred = c.get("rate_predicted_step")
+        if pred is None:
+            pred = c["rate_predicted"]
+        mism = np.abs(c["rate_measured"] - pred) / np.maximum(np.abs(pred), 1e-300)
+        ok = sel & np.isfinite(mism)
+        if ok.any():
+            axes[2].loglog(t[ok], mism[ok], ".", color=color, ms=2)
+    axes[0].set_xscale("log")
+    axes[0].set_ylabel("energy E")
+    if any((c["energy"][c["t"] > 0] > 0).all() for c in curves.values() if len(c["t"])):
+        axes[0].set_yscale("log")
+    axes[0].legend(fontsize=8)
+    axes[0].grid(True, which="both", alpha=0.3)
+    axes[0].set_title(title or "energy")
+    axes[1].set_ylabel("step size")
+    axes[1].grid(True, which="both", alpha=0.3)
+    axes[2].set_ylabel("|rate meas. - pred.| / |pred.|")
+    axes[2].set_xlabel("time t")
+    axes[2].grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def _grid_lines(ax, Y, X, size, cells, every: int, reduced: bool):
+    """Images of the reference grid lines y1 = const and y2 = const under X."""
+    Lx, Ly = size
+    nx, ny = cells
+    if reduced:
+        # X(y1, y2) = (y1 + f1(y2), y2 + f2(y2)); Y, X sorted by y2 along the interval.
+        for j in range(0, ny + 1, every):
+            y2 = j * Ly / ny
+            k = np.argmin(np.abs(Y[:, 1] - y2))
+            ax.plot([X[k, 0], X[k, 0] + Lx], [X[k, 1], X[k, 1]], color="0.6", lw=0.5)
+        for i in range(0, nx + 1, max(1, nx // 6)):
+            y1 = i * Lx / nx
+            ax.plot(X[:, 0] + y1, X[:, 1], color="0.6", lw=0.5)
+        return
+    import matplotlib.tri as mtri
+    tri = mtri.Triangulation(Y[:, 0], Y[:, 1])
+    interp = [mtri.LinearTriInterpolator(tri, X[:, k]) for k in range(2)]
+    s = np.linspace(0, 1, 200)
+    for j in range(0, ny + 1, every):
+        yy = np.full_like(s, j * Ly / ny)
+        xx = s * Lx
+        ax.plot(interp[0](xx, yy), interp[1](xx, yy), color="0.6", lw=0.5)
+    for i in range(0, nx + 1, max(1, every * nx // max(ny, 1))):
+        xx = np.full_like(s, i * Lx / nx)
+        yy = s * Ly
+        ax.plot(interp[0](xx, yy), interp[1](xx, yy), color="0.6", lw=0.5)
+
+
+def field_plot(path, snapshots: list[dict], size, cells, reduced: bool, title: str = "",
+               every: int = 4, arrows: int = 25):
+    """One panel per snapshot: deformed grid (every 4th line, as in the paper) and the field
+    drawn on the diagonal y1 = (Lx/Ly) y2 of the reference rectangle (paper: 'plotted on a
+    diagonal without loss of information' for the y1-invariant scene)."""
+    n = len(snapshots)
+    if n == 0:
+        return
+    fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 3.6), squeeze=False)
+    Lx, Ly = size
+    for ax, snap in zip(axes[0], snapshots):
+        Y, u, q = snap["Y"], snap["u"], snap["q"]
+        X = Y + u
+        order = np.argsort(Y[:, 1]) if reduced else slice(None)
+        Ys, Xs, qs = Y[order], X[order], q[order]
+        _grid_lines(ax, Ys, Xs, size, cells, every, reduced)
+        s = (np.arange(arrows) + 0.5) / arrows
+        y2 = s * Ly
+        if reduced:
+            f = [np.interp(y2, Ys[:, 1], Xs[:, k] - Ys[:, k], period=Ly) for k in range(2)]
+            qq = [np.interp(y2, Ys[:, 1], qs[:, k], period=Ly) for k in range(2)]
+            px, py = s * Lx + f[0], y2 + f[1]
+        else:
+            import matplotlib.tri as mtri
+            tri = mtri.Triangulation(Y[:, 0], Y[:, 1])
+            y1 = s * Lx
+            px = mtri.LinearTriInterpolator(tri, X[:, 0])(y1, y2)
+            py = mtri.LinearTriInterpolator(tri, X[:, 1])(y1, y2)
+            qq = [mtri.LinearTriInterpolator(tri, q[:, k])(y1, y2) for k in range(2)]
+        # arrows of length ~ the spacing along the diagonal for |q| = 1
+        scale = 0.9 * np.hypot(Lx, Ly) / arrows
+        ax.quiver(px, py, np.asarray(qq[0]) * scale, np.asarray(qq[1]) * scale, angles="xy",
+                  scale_units="xy", scale=1, color="k", width=0.004, headwidth=3,
+                  headlength=4, headaxislength=3.5, pivot="mid")
+        ax.set_aspect("equal")
+        ax.set_title(f"t = {snap['t']:.4g}", fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def finite_or_nan(x):
+    return x if x is not None and math.isfinite(x) else math.nan

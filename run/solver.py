@@ -1,0 +1,357 @@
+"""The coupled evolution of surface and field, driven by PETSc TS.
+
+Why TS, stepped one step at a time from Python: the flow is a DAE F(t, y, ydot) = 0
+(forms.flow), which is exactly TS's implicit form, so implicit Euler (the paper's scheme),
+BDF2 and error-based step adaptivity come from PETSc and are chosen with options
+(``-gf_ts_type``, ``-gf_ts_adapt_type``, ...). PETSc retries a step whose Newton solve fails
+with a smaller step. We call ``TSStep`` ourselves (not ``TSSolve``) to land exactly on
+snapshot times and to check every accepted step (energy law, orientation, finiteness) before
+going on.
+
+A Newton iterate that folds the surface (negative oriented area) is turned into a failed
+nonlinear solve (NaN residual), so PETSc retries with a smaller step instead of converging to
+a folded surface: sqrt(det g) cannot see the fold by itself.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import ufl
+from mpi4py import MPI
+from petsc4py import PETSc
+from dolfinx import fem
+import dolfinx.fem.petsc as fem_petsc
+
+from forms import flow as flow_forms_mod
+from forms.variations import partial
+from . import compat
+from .errors import RunStopped
+
+PREFIX = "gf_"
+
+DEFAULT_PETSC = {
+    "snes_type": "newtonls",
+    "snes_linesearch_type": "basic",
+    "snes_rtol": 1e-10,
+    "snes_atol": 1e-11,
+    "snes_stol": 1e-14,
+    "snes_max_it": 25,
+    "ksp_type": "preonly",
+    "pc_type": "lu",
+    "ts_max_snes_failures": -1,
+    "ts_max_reject": 12,
+    "ts_error_if_step_fails": False,
+}
+
+
+def _set_default_options(prefix: str, values: dict, override: dict | None = None):
+    """Defaults under the prefix, unless the command line already set them; ``override``
+    (from a scene's [petsc] table) wins over defaults but not over the command line."""
+    opts = PETSc.Options()
+    merged = dict(values)
+    merged.update(override or {})
+    for k, v in merged.items():
+        if not opts.hasName(prefix + k):
+            opts[prefix + k] = v if not isinstance(v, bool) else str(v).lower()
+
+
+def _lu_solver_type() -> str | None:
+    return "mumps" if PETSc.Sys.hasExternalPackage("mumps") else None
+
+
+def _quadrature_points(mesh, degree: int) -> np.ndarray:
+    import basix
+    cell = {1: basix.CellType.interval, 2: basix.CellType.triangle}[mesh.topology.dim]
+    pts, _ = basix.make_quadrature(cell, degree)
+    return pts
+
+
+class GradientFlow:
+    """Spaces, forms, TS and measurements of one gradient-flow problem."""
+
+    def __init__(self, surface, energy, gauge, time_derivative, degree: int,
+                 quadrature_degree: int, mobility: float, petsc_options: dict | None = None,
+                 prefix: str = PREFIX):
+        self.surface = surface
+        self.mesh = mesh = surface.mesh
+        self.comm = mesh.comm
+        self.energy = energy
+        self.gauge = gauge
+        self.time_derivative = time_derivative
+        self.degree = degree
+        self.quadrature_degree = quadrature_degree
+        self.prefix = prefix
+        self.petsc_options = dict(petsc_options or {})
+        m = surface.chart.m
+        self.m = m
+        el = compat.element(mesh, "Lagrange", degree, shape=(m,))
+        self.W = compat.function_space(mesh, compat.mixed_element([el, el, el]))
+        self.y = fem.Function(self.W, name="y")
+        self.ydot = fem.Function(self.W, name="ydot")
+        v = ufl.TestFunction(self.W)
+        dy = ufl.TrialFunction(self.W)
+        self.mobility_value = float(mobility)
+        self.lam = fem.Constant(mesh, PETSc.ScalarType(mobility))
+
+        self.flow = flow_forms_mod.flow_forms(mesh, surface.chart, energy, gauge,
+                                              time_derivative, self.y, self.ydot, v, self.lam,
+                                              quadrature_degree)
+        self.geo = self.flow.geo
+        self.shift = fem.Constant(mesh, PETSc.ScalarType(1.0))
+        F = self.flow.F
+        J = ufl.derivative(F, self.y, dy) + self.shift * ufl.derivative(F, self.ydot, dy)
+
+        # Collapsed block spaces (u, q, mu share one element) and their maps into y.
+        self.Vc, self.maps = None, {}
+        for i, name in enumerate(("u", "q", "mu")):
+            Vi, mp = self.W.sub(i).collapse()
+            self.Vc = self.Vc or Vi
+            self.maps[name] = np.asarray(mp)
+        self.V = fem.Function(self.Vc, name="V")        # semi-discrete surface velocity
+        w = ufl.TestFunction(self.Vc)
+        z = ufl.TrialFunction(self.Vc)
+        mass = ufl.inner(z, w) * self.geo.dA
+        L_V = flow_forms_mod.velocity_functional(self.flow, energy, gauge, self.y, w, self.lam)
+        L_mu = partial(self.flow.energy, self.y, self.flow.blocks, q=w)
+        rates = flow_forms_mod.energy_rate_terms(self.flow, gauge, time_derivative, self.y,
+                                                 self.V, self.lam)
+
+        t0 = time.perf_counter()
+        self._F = compat.compile_form(F)
+        self._J = compat.compile_form(J)
+        self._E = compat.compile_form(self.flow.energy)
+        self._E_terms = {k: compat.compile_form(a) for k, a in self.flow.energy_terms.items()}
+        self._mass = compat.compile_form(mass)
+        self._L_V = compat.compile_form(L_V)
+        self._L_mu = compat.compile_form(L_mu)
+        self._rates = {k: compat.compile_form(a) for k, a in rates.items() if a is not None}
+        self._orient = compat.expression(self.geo.orientation,
+                                         _quadrature_points(mesh, quadrature_degree))
+        self.compile_time = time.perf_counter() - t0
+
+        self._cells = np.arange(compat.num_cells_local(mesh), dtype=np.int32)
+        self._Fvec = fem_petsc.create_vector(self._F)
+        self._Jmat = fem_petsc.create_matrix(self._J)
+        self._Mmat = fem_petsc.create_matrix(self._mass)
+        self._bvec = fem_petsc.create_vector(self._L_V)
+        self._mass_ksp = self._make_mass_ksp()
+        self.tangled_iterates = 0
+        self.ts = None
+        self.timings = {"assemble_F": 0.0, "assemble_J": 0.0, "measure": 0.0}
+
+    # -- unknowns and terms, for the start-up report and summary.json -------------------------
+    def describe(self) -> dict:
+        ndofs = self.W.dofmap.index_map.size_global * self.W.dofmap.index_map_bs
+        comps = {"u": "displacement X - Y", "q": "field (Cartesian components)",
+                 "mu": "molecular field ~ dE/dq"}
+        return {
+            "unknowns": [f"{n}: P{self.degree}^{self.m} ({comps[n]})" for n in ("u", "q", "mu")],
+            "dofs": int(ndofs),
+            "active_terms": list(self.flow.active),
+            "energy_terms": self.energy.describe(),
+        }
+
+    # -- block access -------------------------------------------------------------------------
+    def block(self, name: str) -> np.ndarray:
+        """Local (owned + ghost) values of one block, shape (nnodes, m)."""
+        return self.y.x.array[self.maps[name]].reshape(-1, self.m)
+
+    def set_block(self, name: str, values: np.ndarray):
+        self.y.x.array[self.maps[name]] = np.asarray(values).reshape(-1)
+        self.y.x.scatter_forward()
+
+    def set_block_from_points(self, name: str, fn):
+        """Set a block from ``fn(points) -> (npts, m)`` with points the flat coordinates of
+        the dof points, cell by cell. Returns the largest disagreement between cells that
+        share a dof (non-zero means the expression is not periodic)."""
+        pts = self.surface.flat_points(self.Vc)
+        ncell, nd, _ = pts.shape
+        vals = np.asarray(fn(pts.reshape(-1, 2)), dtype=float).reshape(ncell, nd, self.m)
+        nodes = np.array([compat.cell_dofs(self.Vc, c) for c in range(ncell)])
+        out = np.full((self.Vc.dofmap.index_map.size_local + self.Vc.dofmap.index_map.num_ghosts,
+                       self.m), np.nan)
+        mismatch = 0.0
+        flat_nodes, flat_vals = nodes.reshape(-1), vals.reshape(-1, self.m)
+        out[flat_nodes] = flat_vals
+        mismatch = float(np.max(np.abs(out[flat_nodes] - flat_vals), initial=0.0))
+        self.set_block(name, out)
+        return self.comm.allreduce(mismatch, op=MPI.MAX)
+
+    def cell_values(self):
+        """Owned cells' flat dof points and block values (for output)."""
+        pts = self.surface.flat_points(self.Vc)[: len(self._cells)]
+        nodes = np.array([compat.cell_dofs(self.Vc, c) for c in self._cells])
+        data = {n: self.block(n)[nodes] for n in ("u", "q", "mu")}
+        return pts, data
+
+    # -- consistent molecular field and semi-discrete velocity ---------------------------------
+    def _make_mass_ksp(self):
+        ksp = PETSc.KSP().create(self.comm)
+        ksp.setOptionsPrefix(self.prefix + "mass_")
+        _set_default_options(self.prefix + "mass_", {"ksp_type": "preonly", "pc_type": "lu"})
+        solver = _lu_solver_type()
+        if solver:
+            _set_default_options(self.prefix + "mass_", {"pc_factor_mat_solver_type": solver})
+        ksp.setFromOptions()
+        return ksp
+
+    def _mass_solve(self, L, out: fem.Function):
+        self._Mmat.zeroEntries()
+        fem_petsc.assemble_matrix(self._Mmat, self._mass)
+        self._Mmat.assemble()
+        with self._bvec.localForm() as b:
+            b.set(0.0)
+        fem_petsc.assemble_vector(self._bvec, L)
+        self._bvec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        self._mass_ksp.setOperators(self._Mmat)
+        x = compat.petsc_vec(out)
+        self._mass_ksp.solve(self._bvec, x)
+        out.x.scatter_forward()
+
+    def project_mu(self):
+        """mu := L2 projection of dE/dq (F_mu = 0), making the initial state consistent."""
+        tmp = fem.Function(self.Vc)
+        self._mass_solve(self._L_mu, tmp)
+        self.set_block("mu", tmp.x.array.reshape(-1, self.m))
+
+    # -- measurements at the current state -----------------------------------------------------
+    def _scalar(self, a) -> float:
+        return self.comm.allreduce(fem.assemble_scalar(a), op=MPI.SUM)
+
+    def energies(self) -> dict:
+        out = {k: self._scalar(a) for k, a in self._E_terms.items()}
+        out["energy"] = sum(out.values())
+        return out
+
+    def energy_law(self) -> dict:
+        """Semi-discrete energy law at the state (eq:dissipation):
+        dissipation = lambda ||grad_L2 E||^2 = ||V||^2/lambda + lambda ||mu||^2 and
+        rate_predicted = -dissipation + <mu, (Phi - Psi)[V] q>, with V = -lambda dE/dX."""
+        self._mass_solve(self._L_V, self.V)
+        lam = self.mobility_value
+        V2 = self._scalar(self._rates["V2"])
+        mu2 = self._scalar(self._rates["mu2"])
+        extra = self._scalar(self._rates["extra"]) if "extra" in self._rates else 0.0
+        diss = V2 / lam + lam * mu2
+        return {"dissipation": diss, "gauge_rate": extra, "rate_predicted": -diss + extra}
+
+    def orientation_min(self):
+        """(min over local quadrature points of the oriented area ratio, where) globally."""
+        vals = compat.eval_expression(self._orient, self.mesh, self._cells)
+        vals = np.asarray(vals).reshape(len(self._cells), -1)
+        if vals.size:
+            c = int(np.argmin(vals.min(axis=1)))
+            local = (float(vals[c].min()), tuple(self.surface.Y0[c]))
+        else:
+            local = (np.inf, (np.nan, np.nan))
+        allv = self.comm.allgather(local)
+        return min(allv, key=lambda p: p[0])
+
+    def finite(self) -> bool:
+        ok = bool(np.all(np.isfinite(self.y.x.array)))
+        return self.comm.allreduce(ok, op=MPI.LAND)
+
+    # -- PETSc TS -------------------------------------------------------------------------------
+    def _load(self, x, xdot=None):
+        x.copy(compat.petsc_vec(self.y))
+        self.y.x.scatter_forward()
+        if xdot is not None:
+            xdot.copy(compat.petsc_vec(self.ydot))
+            self.ydot.x.scatter_forward()
+
+    def _ifunction(self, ts, t, x, xdot, F):
+        t0 = time.perf_counter()
+        self._load(x, xdot)
+        if self.orientation_min()[0] <= 0.0:
+            # Folded iterate: fail this nonlinear solve so TS retries with a smaller step.
+            self.tangled_iterates += 1
+            F.set(np.nan)
+            return
+        with F.localForm() as f:
+            f.set(0.0)
+        fem_petsc.assemble_vector(F, self._F)
+        F.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        self.timings["assemble_F"] += time.perf_counter() - t0
+
+    def _ijacobian(self, ts, t, x, xdot, shift, J, P):
+        t0 = time.perf_counter()
+        self._load(x, xdot)
+        self.shift.value = shift
+        P.zeroEntries()
+        fem_petsc.assemble_matrix(P, self._J)
+        P.assemble()
+        if J != P:
+            J.assemble()
+        self.timings["assemble_J"] += time.perf_counter() - t0
+        return True
+
+    def make_ts(self, scheme, dt: float, adaptive: bool, rtol: float, atol: float,
+                dt_min: float, dt_max: float):
+        ts = PETSc.TS().create(self.comm)
+        ts.setOptionsPrefix(self.prefix)
+        defaults = dict(DEFAULT_PETSC)
+        solver = _lu_solver_type()
+        if solver:
+            defaults["pc_factor_mat_solver_type"] = solver
+        defaults.update(scheme.options)
+        defaults["ts_adapt_type"] = "basic" if adaptive else "none"
+        defaults["ts_adapt_dt_min"] = dt_min
+        defaults["ts_adapt_dt_max"] = dt_max
+        _set_default_options(self.prefix, defaults, self.petsc_options)
+        ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
+        ts.setEquationType(PETSc.TS.EquationType.IMPLICIT)
+        ts.setIFunction(self._ifunction, self._Fvec)
+        ts.setIJacobian(self._ijacobian, self._Jmat, self._Jmat)
+        ts.setTime(0.0)
+        ts.setTimeStep(dt)
+        ts.setMaxTime(1e300)
+        ts.setMaxSteps(10**9)
+        ts.setTolerances(rtol=rtol, atol=atol)
+        self.x = compat.petsc_vec(self.y).copy()
+        ts.setSolution(self.x)
+        ts.setFromOptions()
+        ts.setUp()
+        self.ts = ts
+        return ts
+
+    def step(self):
+        """One accepted TS step (PETSc retries failed solves with smaller steps)."""
+        self.ts.step()
+        reason = self.ts.getConvergedReason()
+        self._load(self.x)
+        return reason
+
+    def remember(self):
+        """Keep the current (accepted, checked) state to return to if the run stops."""
+        if getattr(self, "_good", None) is None:
+            self._good = self.x.duplicate()
+        self.x.copy(self._good)
+
+    def restore(self):
+        if getattr(self, "_good", None) is not None:
+            self._good.copy(self.x)
+        self._load(self.x)
+
+    def counters(self) -> dict:
+        ts = self.ts
+        return {"steps": ts.getStepNumber(), "newton_iterations": ts.getSNESIterations(),
+                "linear_iterations": ts.getKSPIterations(),
+                "rejected_steps": ts.getStepRejections(),
+                "failed_nonlinear_solves": ts.getSNESFailures(),
+                "folded_newton_iterates": self.tangled_iterates}
+
+    def check_state(self, t: float, tangle_tol: float):
+        """Raise RunStopped if the accepted state is not finite or (nearly) folded."""
+        if not self.finite():
+            raise RunStopped("nan", f"the state contains NaN/inf at t={t:.6g}; the last "
+                             "finite state is kept in the output", t)
+        omin, where = self.orientation_min()
+        if omin <= tangle_tol:
+            raise RunStopped(
+                "tangled",
+                f"the surface parameterization folds at t={t:.6g}: the oriented area ratio "
+                f"det(dX/dY) reached {omin:.3g} <= {tangle_tol:g} near (y1, y2)=({where[0]:.3g}, "
+                f"{where[1]:.3g}); the total-Lagrangian mesh tangles here (physical material "
+                "folding of this gauge/time-derivative model, see README)", t)
+        return omin
