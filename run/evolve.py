@@ -147,6 +147,8 @@ class Run:
                 s["counters"] = p.counters()
         if self.last_row is not None:
             s["final"] = {k: self.last_row[k] for k in ("t", "energy")}
+            if p is not None:
+                s["final"].update(p.ranges())
         s["snapshots"] = [{"t": sn["t"], "energy": sn.get("energy")} for sn in self.snapshots]
         if extra:
             s.update(extra)
@@ -275,8 +277,11 @@ class Run:
             dt_try = ts.getTimeStep() if tm["adaptive"] else tm["dt"]
             dt_try = min(dt_try, tm["dt_max"])
             target = snaps[0] if snaps else t_end
-            if t + 1.05 * dt_try >= target:
-                dt_try = target - t
+            remaining = target - t
+            if dt_try >= remaining * (1 - 1e-9) or remaining < 1.05 * dt_try:
+                dt_try = remaining          # land exactly on the snapshot / final time
+            elif remaining < 2 * dt_try:
+                dt_try = remaining / 2      # two equal steps rather than one tiny one
             ts.setTimeStep(dt_try)
             folded_before = p.tangled_iterates
             reason = p.step()
@@ -317,13 +322,14 @@ class Run:
         self.wall["time_stepping"] = time.perf_counter() - t_loop
 
     def _diagnose(self, reason, t, dt, folded):
-        if folded:
+        omin = self.last_row["orientation_min"] if self.last_row else 1.0
+        if folded or omin < 1e-2:
             raise RunStopped(
                 "tangled",
-                f"the surface parameterization folds after t={t:.6g}: every Newton solve of "
-                f"the next step (dt down to ~{self.problem.ts.getTimeStep():.3g}) produced a "
-                "surface with det(dX/dY) <= 0, i.e. the total-Lagrangian mesh tangles (material "
-                "folding of this gauge/time-derivative model, see README)", t)
+                f"the surface parameterization folds after t={t:.6g}: det(dX/dY) = {omin:.3g} "
+                f"and no step (dt down to ~{self.problem.ts.getTimeStep():.3g}) converges "
+                "without folding, i.e. the total-Lagrangian mesh tangles (material folding of "
+                "this gauge/time-derivative model, see README)", t)
         raise RunStopped(
             "diverged",
             f"the nonlinear solve failed repeatedly at t={t:.6g} (PETSc TS reason {reason}, "

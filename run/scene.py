@@ -133,11 +133,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "quadrature_degree": Key(int, 0, "quadrature degree (0: 2*degree + 2)", _nonneg),
     },
     "output": {
-        "times": Key(list, [0.0, 0.016, 1.0, 10.0], "snapshot times", _times),
+        "times": Key(list, [0.0, 0.016, 1.0, 10.0], "snapshot times (t_end is always added; "
+                     "times beyond t_end are ignored)", _times),
         "vtk": Key(bool, True, "write surface and field for ParaView (.pvd/.vtu)"),
         "plots": Key(bool, True, "write energy.png and field.png"),
         "progress": Key(NUM, 2.0, "seconds between progress lines (0: every step)", _nonneg),
-        "tangle_tol": Key(NUM, 0.0, "stop when det(dX/dY) falls to this value", _nonneg),
+        "tangle_tol": Key(NUM, 1e-3, "stop when the oriented area ratio det(dX/dY) falls to "
+                          "this value (1e-3: cells compressed 1000:1; 0: only at an actual "
+                          "fold)", _nonneg),
     },
     "petsc": {},  # free-form: options set under the solver's prefix (e.g. snes_rtol = 1e-8)
 }
@@ -246,9 +249,10 @@ def _cross_checks(s: dict):
                 raise InputError(f"field.initial = {s['field']['initial']!r}: with "
                                  "surface.symmetry = \"y1\" the scene is y1-invariant, so "
                                  "expressions may depend on y only")
-    bad = [x for x in s["output"]["times"] if x > t["t_end"]]
-    if bad:
-        raise InputError(f"output.times {bad} lie beyond time.t_end = {t['t_end']:g}")
+    # Snapshot times beyond t_end are dropped (so that --set time.t_end=... just works);
+    # the final state is always written.
+    o = s["output"]
+    o["times"] = sorted(set([x for x in o["times"] if x <= t["t_end"]] + [t["t_end"]]))
 
 
 def load(path: str | Path, overrides=()) -> dict:

@@ -45,15 +45,40 @@ DEFAULT_PETSC = {
 }
 
 
+_COMMAND_LINE_OPTIONS: dict | None = None
+
+
+def command_line_options() -> dict:
+    """The PETSc options the user gave (taken before we set any of ours)."""
+    global _COMMAND_LINE_OPTIONS
+    if _COMMAND_LINE_OPTIONS is None:
+        _COMMAND_LINE_OPTIONS = dict(PETSc.Options().getAll())
+    return _COMMAND_LINE_OPTIONS
+
+
 def _set_default_options(prefix: str, values: dict, override: dict | None = None):
-    """Defaults under the prefix, unless the command line already set them; ``override``
-    (from a scene's [petsc] table) wins over defaults but not over the command line."""
+    """Our settings under the prefix; ``override`` (a scene's [petsc] table) wins over them,
+    and the command line wins over both. Settings of an earlier problem in the same process
+    are overwritten, so runs do not leak options into each other."""
+    user = command_line_options()
     opts = PETSc.Options()
     merged = dict(values)
     merged.update(override or {})
+    names = []
     for k, v in merged.items():
-        if not opts.hasName(prefix + k):
-            opts[prefix + k] = v if not isinstance(v, bool) else str(v).lower()
+        name = prefix + k
+        if name in user:
+            continue
+        opts[name] = v if not isinstance(v, bool) else str(v).lower()
+        names.append(name)
+    return names
+
+
+def _clear_options(names):
+    """Remove settings once the objects have read them (no leaks into later problems)."""
+    opts = PETSc.Options()
+    for n in names:
+        opts.delValue(n)
 
 
 def _lu_solver_type() -> str | None:
@@ -82,6 +107,7 @@ class GradientFlow:
         self.degree = degree
         self.quadrature_degree = quadrature_degree
         self.prefix = prefix
+        command_line_options()  # snapshot before any of our settings
         self.petsc_options = dict(petsc_options or {})
         m = surface.chart.m
         self.m = m
@@ -161,22 +187,13 @@ class GradientFlow:
         self.y.x.array[self.maps[name]] = np.asarray(values).reshape(-1)
         self.y.x.scatter_forward()
 
-    def set_block_from_points(self, name: str, fn):
-        """Set a block from ``fn(points) -> (npts, m)`` with points the flat coordinates of
-        the dof points, cell by cell. Returns the largest disagreement between cells that
-        share a dof (non-zero means the expression is not periodic)."""
-        pts = self.surface.flat_points(self.Vc)
-        ncell, nd, _ = pts.shape
-        vals = np.asarray(fn(pts.reshape(-1, 2)), dtype=float).reshape(ncell, nd, self.m)
-        nodes = np.array([compat.cell_dofs(self.Vc, c) for c in range(ncell)])
-        out = np.full((self.Vc.dofmap.index_map.size_local + self.Vc.dofmap.index_map.num_ghosts,
-                       self.m), np.nan)
-        mismatch = 0.0
-        flat_nodes, flat_vals = nodes.reshape(-1), vals.reshape(-1, self.m)
-        out[flat_nodes] = flat_vals
-        mismatch = float(np.max(np.abs(out[flat_nodes] - flat_vals), initial=0.0))
-        self.set_block(name, out)
-        return self.comm.allreduce(mismatch, op=MPI.MAX)
+    def set_block_from_points(self, name: str, fn) -> float:
+        """Set a block from ``fn(points) -> (npts, m)`` at the flat coordinates of the dof
+        points (see ReferenceSurface.interpolate); returns the periodicity mismatch."""
+        tmp = fem.Function(self.Vc)
+        mismatch = self.surface.interpolate(tmp, fn)
+        self.set_block(name, tmp.x.array.reshape(-1, self.m))
+        return mismatch
 
     def cell_values(self):
         """Owned cells' flat dof points and block values (for output)."""
@@ -189,11 +206,12 @@ class GradientFlow:
     def _make_mass_ksp(self):
         ksp = PETSc.KSP().create(self.comm)
         ksp.setOptionsPrefix(self.prefix + "mass_")
-        _set_default_options(self.prefix + "mass_", {"ksp_type": "preonly", "pc_type": "lu"})
-        solver = _lu_solver_type()
-        if solver:
-            _set_default_options(self.prefix + "mass_", {"pc_factor_mat_solver_type": solver})
+        mass_opts = {"ksp_type": "preonly", "pc_type": "lu"}
+        if _lu_solver_type():
+            mass_opts["pc_factor_mat_solver_type"] = _lu_solver_type()
+        names = _set_default_options(self.prefix + "mass_", mass_opts)
         ksp.setFromOptions()
+        _clear_options(names)
         return ksp
 
     def _mass_solve(self, L, out: fem.Function):
@@ -248,6 +266,19 @@ class GradientFlow:
         allv = self.comm.allgather(local)
         return min(allv, key=lambda p: p[0])
 
+    def ranges(self) -> dict:
+        """Global [min, max] of the displacement components f^i and of |q|."""
+        u, q = self.block("u"), self.block("q")
+        out = {}
+        for i in range(self.m):
+            lo = self.comm.allreduce(float(u[:, i].min(initial=np.inf)), op=MPI.MIN)
+            hi = self.comm.allreduce(float(u[:, i].max(initial=-np.inf)), op=MPI.MAX)
+            out[f"f{i + 1}_range"] = [lo, hi]
+        ql = np.linalg.norm(q, axis=1)
+        out["q_length_range"] = [self.comm.allreduce(float(ql.min(initial=np.inf)), op=MPI.MIN),
+                                 self.comm.allreduce(float(ql.max(initial=-np.inf)), op=MPI.MAX)]
+        return out
+
     def finite(self) -> bool:
         ok = bool(np.all(np.isfinite(self.y.x.array)))
         return self.comm.allreduce(ok, op=MPI.LAND)
@@ -298,7 +329,7 @@ class GradientFlow:
         defaults["ts_adapt_type"] = "basic" if adaptive else "none"
         defaults["ts_adapt_dt_min"] = dt_min
         defaults["ts_adapt_dt_max"] = dt_max
-        _set_default_options(self.prefix, defaults, self.petsc_options)
+        names = _set_default_options(self.prefix, defaults, self.petsc_options)
         ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
         ts.setEquationType(PETSc.TS.EquationType.IMPLICIT)
         ts.setIFunction(self._ifunction, self._Fvec)
@@ -312,6 +343,7 @@ class GradientFlow:
         ts.setSolution(self.x)
         ts.setFromOptions()
         ts.setUp()
+        _clear_options(names)
         self.ts = ts
         return ts
 

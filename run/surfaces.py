@@ -52,6 +52,25 @@ class ReferenceSurface:
         X_ref = compat.interpolation_points(V)[:, : self.tdim]
         return self.Y0[:, None, :] + np.einsum("cij,pj->cpi", self.JY, X_ref)
 
+    def interpolate(self, f: fem.Function, fn) -> float:
+        """Set a (blocked) Lagrange function from ``fn(points (n, 2)) -> (n, bs)`` evaluated
+        at the flat coordinates of its dof points, cell by cell.
+
+        Returns the largest disagreement between the values that neighbouring cells give a
+        shared dof, over all ranks: non-zero means ``fn`` is not periodic.
+        """
+        V = f.function_space
+        bs = V.dofmap.index_map_bs
+        pts = self.flat_points(V)
+        ncell, nd, _ = pts.shape
+        vals = np.asarray(fn(pts.reshape(-1, 2)), dtype=float).reshape(ncell * nd, bs)
+        nodes = np.concatenate([compat.cell_dofs(V, c) for c in range(ncell)])
+        arr = f.x.array.reshape(-1, bs)
+        arr[nodes] = vals
+        mismatch = float(np.max(np.abs(arr[nodes] - vals), initial=0.0))
+        f.x.scatter_forward()
+        return self.mesh.comm.allreduce(mismatch, op=MPI.MAX)
+
 
 def _wrap(d, L):
     """Periodic difference in (-L/2, L/2]."""

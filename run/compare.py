@@ -1,0 +1,65 @@
+"""python3 -m run.compare RUN_DIR ... [--out DIR]: one energy plot for several runs (like the
+paper's fig:experiment, top right) and a table of the energy at the snapshot times, final
+displacement ranges and wall times, printed and written to DIR/compare.md."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from run._bootstrap import ensure_system_python
+
+
+def load(run_dir: Path):
+    from run.output import read_energy_csv
+    s = json.loads((run_dir / "summary.json").read_text())
+    return s, read_energy_csv(run_dir / "energy.csv")
+
+
+def label(s):
+    f = s["scene"]["flow"]
+    return f["gauge"] if f["gauge"] == f["time_derivative"] else \
+        f"{f['gauge']}/{f['time_derivative']}"
+
+
+def table(runs) -> str:
+    times = sorted({round(sn["t"], 12) for s, _ in runs for sn in s.get("snapshots", [])})
+    head = ["model", "status"] + [f"E(t={t:g})" for t in times] + \
+        ["f1 range", "f2 range", "steps", "compile [s]", "stepping [s]"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for s, _ in runs:
+        snaps = {round(sn["t"], 12): sn.get("energy") for sn in s.get("snapshots", [])}
+        fin = s.get("final", {})
+        rng = lambda k: (f"[{fin[k][0]:.4f}, {fin[k][1]:.4f}]" if k in fin else "-")  # noqa: E731
+        w = s.get("wall_time_s", {})
+        row = [label(s), s["status"]] + [
+            f"{snaps[t]:.6g}" if snaps.get(t) is not None else "-" for t in times] + [
+            rng("f1_range"), rng("f2_range"), str(s.get("counters", {}).get("steps", "-")),
+            f"{w.get('form_compilation', float('nan')):.2f}",
+            f"{w.get('time_stepping', float('nan')):.2f}"]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python3 -m run.compare")
+    ap.add_argument("runs", nargs="+", help="run output folders")
+    ap.add_argument("--out", default=".", help="where energies.png and compare.md go")
+    a = ap.parse_args(argv)
+    from run import plots
+    runs = [load(Path(r)) for r in a.runs]
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    plots.energy_plot(out / "energies.png", {label(s): e for s, e in runs},
+                      title="energy along the flow")
+    md = table(runs)
+    (out / "compare.md").write_text(md + "\n")
+    print(md)
+    print(f"gaugeflow: wrote {out / 'energies.png'} and {out / 'compare.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    ensure_system_python("run.compare")
+    sys.exit(main())
