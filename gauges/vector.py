@@ -36,7 +36,10 @@ from .registry import Registry
 
 @dataclass(frozen=True)
 class VectorTransport:
-    """One row of the tables: a linear map G -> Psi (or Phi), None for the zero map."""
+    """One row of the tables: a linear map G -> Psi (or Phi), None for the zero map.
+
+    The operators are plain matrix algebra, so they act on UFL tensors and on numpy arrays
+    alike (the well-posedness check evaluates them pointwise with numpy)."""
 
     name: str
     symbol: str
@@ -62,7 +65,7 @@ def _lower(G):
 
 
 def _jaumann(G):
-    return ufl.skew(G)
+    return 0.5 * (G - G.T)  # skew part; written so that numpy matrices work too
 
 
 _ROWS = [

@@ -86,6 +86,8 @@ class Run:
     def __init__(self, scene: dict, out_dir: Path, comm=MPI.COMM_WORLD, echo=print,
                  scene_path: str | None = None):
         self.scene, self.out, self.comm = scene, Path(out_dir), comm
+        self.on_snapshot = None    # callable(t, problem), on every rank, at each snapshot
+        self.energy_rejections = 0
         self.rank = comm.rank
         self.echo = echo if self.rank == 0 else (lambda *a, **k: None)
         self.scene_path = scene_path
@@ -102,6 +104,8 @@ class Run:
     # -- output helpers ---------------------------------------------------------------------
     def _snapshot(self, t: float, tag: str | None = None, energy: float | None = None):
         """Gather the current state; write it for ParaView; keep it for field.png."""
+        if self.on_snapshot is not None and tag is None:
+            self.on_snapshot(t, self.problem)
         pts, data = self.problem.cell_values()
         P, D = output.gather_cells(self.comm, pts, data)
         if self.rank != 0:
@@ -145,7 +149,9 @@ class Run:
             s["quadrature_degree"] = p.quadrature_degree
             if p.ts is not None:
                 s["counters"] = p.counters()
+                s["counters"]["energy_rejections"] = self.energy_rejections
         if self.last_row is not None:
+            s["energy_law"] = self.energy_law_check()
             s["final"] = {k: self.last_row[k] for k in ("t", "energy")}
             if p is not None:
                 s["final"].update(p.ranges())
@@ -259,6 +265,11 @@ class Run:
         ts = p.make_ts(scheme, tm["dt"], tm["adaptive"], tm["rtol"], tm["atol"],
                        tm["dt_min"], tm["dt_max"])
         t = 0.0
+        f = sc["flow"]
+        symbol = None
+        if f["check_well_posed"] and f["gauge"] != f["time_derivative"]:
+            from .stability import SymbolCheck
+            symbol = SymbolCheck(p)
         E = p.energies()
         law = p.energy_law()
         omin = p.orientation_min()[0]
@@ -266,15 +277,26 @@ class Run:
         self.log.add(row)
         self.last_row = row
         p.remember()
+        if symbol is not None:
+            self._check_symbol(symbol, 0.0)
         if snaps and snaps[0] <= eps:
             self._snapshot(0.0, energy=E["energy"])
             snaps.pop(0)
+        control = tm["energy_control"] and f["gauge"] == f["time_derivative"]
+        E0 = E["energy"]
+        if tm["adaptive"] and law["rate_predicted"] < 0:
+            # TSAdapt has no error estimate for the first step: start with a step over which
+            # the energy changes by at most 1% (very fast initial transients, e.g. cells
+            # compressed 10:1, would otherwise be stepped over blindly)
+            dt0 = min(tm["dt"], max(tm["dt_min"], 1e-2 * abs(E0 / law["rate_predicted"])))
+            ts.setTimeStep(dt0)
         t_loop = time.perf_counter()
         last_print = -1e9
         nsteps = 0
         prev_newton = prev_rej = 0
+        nominal = tm["dt"]  # the prescribed step when adaptivity is off
         while t < t_end - eps:
-            dt_try = ts.getTimeStep() if tm["adaptive"] else tm["dt"]
+            dt_try = ts.getTimeStep() if tm["adaptive"] else nominal
             dt_try = min(dt_try, tm["dt_max"])
             target = snaps[0] if snaps else t_end
             remaining = target - t
@@ -290,14 +312,38 @@ class Run:
             t_new = ts.getTime()
             dt = t_new - t
             if dt < tm["dt_min"] and t_new < target - eps:
+                unstable = self._unstable(t_new, f"the step size fell to {dt:.3g}")
+                if unstable is not None:
+                    raise unstable
                 raise RunStopped("dt-underflow",
                                  f"the step size fell to {dt:.3g} < time.dt_min = "
                                  f"{tm['dt_min']:g} at t={t_new:.6g}: the solution is "
                                  "approaching a singularity (or time.dt_min is too large)",
                                  t_new)
-            omin = p.check_state(t_new, outp["tangle_tol"])
-            c = p.counters()
+            try:
+                omin = p.check_state(t_new, outp["tangle_tol"])
+            except RunStopped as stop:
+                unstable = self._unstable(t_new, f"the surface folded ({stop})") \
+                    if stop.kind == "tangled" else None
+                raise (unstable or stop) from None
+            if symbol is not None:
+                self._check_symbol(symbol, t_new)
             E_new = p.energies()
+            if control and self._rejects_energy_rise(E_new["energy"], E0):
+                # A consistent pair dissipates: a step that raises E is too long. Undo it and
+                # retry with half the step (as TS itself does for a failed Newton solve).
+                ts.rollBack()
+                p.restore()
+                self.energy_rejections += 1
+                nominal = dt / 2
+                ts.setTimeStep(dt / 2)
+                if dt / 2 < tm["dt_min"]:
+                    raise RunStopped("dt-underflow", f"the energy of this consistent pair rises "
+                                     f"at t={t:.6g} even with steps of {dt / 2:.3g} < "
+                                     f"time.dt_min: the discrete flow is not dissipative here",
+                                     t)
+                continue
+            c = p.counters()
             law = p.energy_law()
             row = self._row(t_new, dt, E_new, law, self.last_row,
                             c["newton_iterations"] - prev_newton,
@@ -310,6 +356,7 @@ class Run:
             p.remember()
             t = t_new
             nsteps += 1
+            nominal = min(nominal * tm["growth"], tm["dt_max"])
             if snaps and t >= snaps[0] - eps:
                 self._snapshot(snaps.pop(0), energy=E_new["energy"])
             now = time.perf_counter()
@@ -320,8 +367,80 @@ class Run:
                           f" steps={nsteps} newton={c['newton_iterations']} "
                           f"wall={now - t_loop:.1f}s")
         self.wall["time_stepping"] = time.perf_counter() - t_loop
+        law = self.energy_law_check()
+        if law["energy_balance_error"] > 0.05:
+            self.echo(f"gaugeflow: warning: the energy law holds only to "
+                      f"{100 * law['energy_balance_error']:.0f}% over the run (E(end) - E(0) "
+                      "against the integrated predicted rate): the steps are too large for the "
+                      "dynamics; the result is not accurate in time (use time.adaptive = true "
+                      "or smaller steps)")
+
+    def energy_law_check(self) -> dict:
+        """How well the run satisfies its energy law (eq:dissipation):
+        worst_rate_mismatch = max_n |rate_measured - rate_predicted_step| / max |rate|, and
+        energy_balance_error = |E_end - E_0 - sum_n tau_n rate_predicted_step| / E_0."""
+        rows = self.log.rows if self.log else []
+        if len(rows) < 2:
+            return {"worst_rate_mismatch": 0.0, "energy_balance_error": 0.0}
+        scale = max(abs(r["rate_predicted"]) for r in rows) or 1.0
+        worst = max(abs(r["rate_measured"] - r["rate_predicted_step"]) for r in rows[1:])
+        pred = sum(r["dt"] * r["rate_predicted_step"] for r in rows[1:])
+        E0, E1 = rows[0]["energy"], rows[-1]["energy"]
+        return {"worst_rate_mismatch": worst / scale,
+                "energy_balance_error": abs(E1 - E0 - pred) / abs(E0) if E0 else 0.0}
+
+    def _rejects_energy_rise(self, E_new, E0):
+        """E rose by more than round-off over the step just taken."""
+        E_prev = self.last_row["energy"]
+        rise = E_new - E_prev
+        return rise > 1e-12 * abs(E_prev) and rise > 1e-14 * abs(E0)
+
+    def _check_symbol(self, symbol, t):
+        w, where = symbol.worst()
+        if w < -1e-8:
+            f = self.scene["flow"]
+            raise RunStopped(
+                "ill-posed",
+                f"flow.gauge = {f['gauge']} with flow.time_derivative = {f['time_derivative']} "
+                f"is ill-posed at t={t:.6g}: the linearized flow grows short waves like "
+                f"exp(lambda K k^4 c t) with c = {-w:.3g} |q|^2 > 0 near (y1, y2) = "
+                f"({where[0]:.3g}, {where[1]:.3g}) (c = (q.n)^2 for a wave along n, "
+                "run/stability.py), so the finer the mesh the sooner it blows up and no result "
+                "could be trusted; use a consistent pair, or set flow.check_well_posed = false "
+                "to watch the blow-up", t)
+
+    def _energy_rise(self):
+        """(t0, E0, E1) if the energy rose over the recent accepted steps, else None."""
+        rows = self.log.rows if self.log else []
+        if len(rows) < 3:
+            return None
+        k = len(rows) - 1
+        while k > 0 and rows[k]["energy"] > rows[k - 1]["energy"]:
+            k -= 1
+        if k == len(rows) - 1 or rows[-1]["energy"] < 1.05 * rows[k]["energy"]:
+            return None
+        return rows[k]["t"], rows[k]["energy"], rows[-1]["energy"]
+
+    def _unstable(self, t, what):
+        """For an inconsistent pair whose energy rose before the run got stuck."""
+        f = self.scene["flow"]
+        rise = self._energy_rise()
+        if f["gauge"] == f["time_derivative"] or rise is None:
+            return None
+        last = self.last_row
+        return RunStopped(
+            "unstable",
+            f"{what} at t={t:.6g} after the energy rose from {rise[1]:.4g} (t={rise[0]:.4g}) "
+            f"to {rise[2]:.4g}: for this inconsistent pair ({f['gauge']} gauge, "
+            f"{f['time_derivative']} time derivative) the extra term <dE/dq, (Phi - Psi) q> = "
+            f"{last['gauge_rate']:.3g} outweighs the dissipation {last['dissipation']:.3g}; the "
+            "flow is unstable from this state (ill-posed if it happens earlier on finer meshes: "
+            "docs/hard_cases.md)", t)
 
     def _diagnose(self, reason, t, dt, folded):
+        unstable = self._unstable(t, "no step converged")
+        if unstable is not None:
+            raise unstable
         omin = self.last_row["orientation_min"] if self.last_row else 1.0
         if folded or omin < 1e-2:
             raise RunStopped(

@@ -117,6 +117,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "time_derivative": Key(str, "", "time derivative (default: the gauge's, i.e. "
                                "consistent)", _one_of([""] + list(TIME_DERIVATIVES))),
         "mobility": Key(NUM, 1.0, "lambda", _positive),
+        "check_well_posed": Key(bool, True, "stop an inconsistent pair whose linearized flow is "
+                                "ill-posed at the current state (see run/stability.py)"),
     },
     "time": {
         "t_end": Key(NUM, 10.0, "final time", _positive),
@@ -124,7 +126,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "dt_max": Key(NUM, 0.45, "largest step", _positive),
         "dt_min": Key(NUM, 1e-10, "smallest step before the run is stopped", _positive),
         "adaptive": Key(bool, True, "error-based step adaptivity (PETSc TSAdapt basic)"),
+        "growth": Key(NUM, 1.0, "without adaptivity: step n+1 = min(growth * step n, dt_max) "
+                      "(1: fixed steps; e.g. 1.05 for a prescribed geometric schedule)",
+                      lambda v: None if 1.0 <= v <= 10.0 else "must be in [1, 10]"),
         "scheme": Key(str, "euler", "time scheme", _one_of(list(SCHEMES))),
+        "energy_control": Key(bool, True, "consistent pairs: undo and halve a step that "
+                              "raises the energy"),
         "rtol": Key(NUM, 1e-3, "relative local error tolerance of the adaptivity", _positive),
         "atol": Key(NUM, 1e-3, "absolute local error tolerance of the adaptivity", _positive),
     },

@@ -33,12 +33,22 @@ PREFIX = "gf_"
 DEFAULT_PETSC = {
     "snes_type": "newtonls",
     "snes_linesearch_type": "basic",
-    "snes_rtol": 1e-10,
-    "snes_atol": 1e-11,
-    "snes_stol": 1e-14,
+    "snes_rtol": 1e-9,
+    "snes_atol": 1e-10,
+    "snes_stol": 1e-10,  # stagnation at round-off (e.g. strongly compressed cells) is convergence
     "snes_max_it": 25,
-    "ksp_type": "preonly",
+    # Linear solver (run.bench profile, docs/performance.md): GMRES preconditioned by an LU
+    # factorization (MUMPS) that is recomputed only every 5th Newton iteration and reused
+    # across time steps. The factorization dominates the cost in 2D; reusing it halves to
+    # thirds the run time, and unlike ILU-preconditioned GMRES it stays robust at the
+    # large steps of an adaptive run. -gf_ksp_type preonly -gf_snes_lag_preconditioner 1
+    # gives plain LU.
+    "ksp_type": "gmres",
+    "ksp_rtol": 1e-8,
+    "ksp_max_it": 200,
     "pc_type": "lu",
+    "snes_lag_preconditioner": 5,
+    "snes_lag_preconditioner_persists": True,
     "ts_max_snes_failures": -1,
     "ts_max_reject": 12,
     "ts_error_if_step_fails": False,
@@ -323,7 +333,9 @@ class GradientFlow:
         ts.setOptionsPrefix(self.prefix)
         defaults = dict(DEFAULT_PETSC)
         solver = _lu_solver_type()
-        if solver:
+        chosen_pc = command_line_options().get(self.prefix + "pc_type",
+                                                self.petsc_options.get("pc_type", "lu"))
+        if solver and chosen_pc in ("lu", "cholesky"):
             defaults["pc_factor_mat_solver_type"] = solver
         defaults.update(scheme.options)
         defaults["ts_adapt_type"] = "basic" if adaptive else "none"
@@ -341,9 +353,17 @@ class GradientFlow:
         ts.setTolerances(rtol=rtol, atol=atol)
         self.x = compat.petsc_vec(self.y).copy()
         ts.setSolution(self.x)
-        ts.setFromOptions()
-        ts.setUp()
-        _clear_options(names)
+        try:
+            ts.setFromOptions()
+            ts.setUp()
+        except PETSc.Error as e:
+            from .errors import InputError
+            raise InputError(f"the PETSc solver options under the prefix {self.prefix} do not "
+                             f"work together (PETSc error {e.ierr}; see its message above); "
+                             "check -gf_ksp_type/-gf_pc_type/-gf_ts_type or the scene's "
+                             "[petsc] table") from None
+        finally:
+            _clear_options(names)
         self.ts = ts
         return ts
 

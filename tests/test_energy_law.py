@@ -43,7 +43,9 @@ def test_energy_law_all_pairs_first_order(gauge, td, shared_tmp):
     t_end, dts = (4e-6, (1e-6, 5e-7, 2.5e-7)) if (gauge, td) in BLOWUP else \
         (5e-3, (2.5e-4, 1.25e-4, 6.25e-5))
     for k, dt in enumerate(dts):
-        sc = make_scene(flow={"gauge": gauge, "time_derivative": td},
+        # the ill-posed pairs are stopped at t = 0 by default; here we want their energy law
+        sc = make_scene(flow={"gauge": gauge, "time_derivative": td,
+                              "check_well_posed": (gauge, td) not in BLOWUP},
                         time={"t_end": t_end, "dt": dt})
         rows = run_rows(sc, shared_tmp / f"run{k}")
         assert rows[-1]["t"] == pytest.approx(t_end)

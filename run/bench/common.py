@@ -1,0 +1,73 @@
+"""Shared pieces of the benchmarks: quiet runs, machine description, markdown tables."""
+from __future__ import annotations
+
+import os
+import platform
+import time
+from pathlib import Path
+
+from mpi4py import MPI
+
+from run import compat
+from run import scene as scene_mod
+from run.errors import RunStopped
+
+SCENES = Path(__file__).resolve().parent.parent / "scenes"
+
+
+def scene(name: str, overrides=()) -> dict:
+    """A shipped scene (flat_twist_1d / flat_twist_2d) with overrides, without output files
+    except energy.csv and summary.json."""
+    base = ["output.vtk=false", "output.plots=false", "output.progress=1e9"]
+    return scene_mod.load(SCENES / f"{name}.toml", base + list(overrides))
+
+
+def run(sc: dict, out: Path, on_snapshot=None, comm=MPI.COMM_WORLD):
+    """Run a scene quietly; returns the Run (``.stop`` is set if it stopped early)."""
+    from run.evolve import Run
+    r = Run(sc, out, comm, echo=lambda *a, **k: None)
+    r.on_snapshot = on_snapshot
+    t0 = time.perf_counter()
+    try:
+        r.execute()
+    except RunStopped:
+        pass
+    r.bench_wall = time.perf_counter() - t0
+    return r
+
+
+def machine() -> str:
+    cpu = platform.processor() or "?"
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    v = compat.versions()
+    mem = ""
+    try:
+        with open("/proc/meminfo") as fh:
+            mem = f", {int(fh.readline().split()[1]) / 2**20:.0f} GiB"
+    except (OSError, ValueError, IndexError):
+        pass
+    return (f"{cpu}, {os.cpu_count()} cores{mem}; Debian {v.get('debian', '?')}, "
+            f"DOLFINx {v['dolfinx']}, PETSc {v['petsc']}, Python {v['python']}")
+
+
+def md_table(rows: list[dict], cols: list[str], fmt=None) -> str:
+    fmt = fmt or {}
+
+    def f(c, v):
+        if v is None or v == "":
+            return ""
+        if c in fmt:
+            return fmt[c](v)
+        if isinstance(v, float):
+            return f"{v:.3g}"
+        return str(v)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(f(c, r.get(c)) for c in cols) + " |" for r in rows]
+    return "\n".join(lines)

@@ -1,0 +1,160 @@
+"""Where the time goes: the 2D scene at four sizes, split into form compilation (first and
+cached), assembly, linear solve and the rest; growth with the number of unknowns; 1 vs 2 MPI
+ranks; direct (MUMPS LU) against iterative (GMRES + ILU(0), block Jacobi across ranks).
+
+Each measurement is a separate process (``python3 -m run.bench.profile_one``), so the
+compilation cache and the MPI layout are what a user gets; the cold compilation runs with an
+empty cache directory.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .common import machine, md_table
+
+SOLVERS = {
+    "direct (MUMPS LU)": [],
+    "iterative (GMRES + ILU(0))": ["-gf_ksp_type", "gmres", "-gf_pc_type", "bjacobi",
+                                   "-gf_sub_pc_type", "ilu", "-gf_ksp_rtol", "1e-10",
+                                   "-gf_ksp_atol", "1e-14", "-gf_ksp_max_it", "500"],
+}
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def one(cells: int, ranks: int, solver: str, steps: int, dt: float, home=None,
+        t_end: float | None = None, timeout: float = 7200) -> dict:
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    if home is not None:
+        env["HOME"] = home
+    cmd = [sys.executable, "-m", "run.bench.profile_one", "--cells", str(cells), "--steps",
+           str(steps), "--dt", repr(dt)]
+    if t_end is not None:
+        cmd += ["--t-end", repr(t_end)]
+    cmd += SOLVERS[solver]
+    if ranks > 1:
+        cmd = [shutil.which("mpirun") or "mpirun", "--oversubscribe", "-n", str(ranks)] + cmd
+    try:
+        p = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True,
+                           timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"cells": cells, "ranks": ranks, "solver": solver,
+                "error": f"did not finish within {timeout:.0f} s"}
+    lines = [l for l in p.stdout.splitlines() if l.startswith("PROFILE ")]
+    if p.returncode != 0 or not lines:
+        return {"cells": cells, "ranks": ranks, "solver": solver, "error":
+                (p.stderr.strip().splitlines() or ["?"])[-1][:200]}
+    d = json.loads(lines[-1][len("PROFILE "):])
+    d.update(cells=cells, ranks=ranks, solver=solver)
+    return d
+
+
+def main(quick: bool, docs: Path, work: Path, echo=print):
+    sizes = (25, 50, 100) if quick else (25, 50, 100, 200)
+    steps, dt = (3, 1e-4) if quick else (5, 1e-4)
+    rows = []
+    with tempfile.TemporaryDirectory() as cold:
+        echo("  cold form compilation (empty cache)")
+        c = one(sizes[0], 1, "direct (MUMPS LU)", 1, dt, home=cold)
+    compile_cold = c.get("compile_s")
+    for N in sizes:
+        for solver in SOLVERS:
+            for ranks in (1, 2):
+                echo(f"  {N}x{N} cells, {solver}, {ranks} rank(s)")
+                rows.append(one(N, ranks, solver, steps, dt))
+    # a whole run of the shipped 2D scene at its own resolution, both solvers, so that the
+    # iterative solver also meets the large steps of the adaptive run
+    whole = []
+    for solver in SOLVERS:
+        echo(f"  the shipped 2D scene to t = 10, {solver}")
+        whole.append(one(0, 1, solver, 0, 0.0, t_end=10.0, timeout=300 if quick else 900))
+    write(rows, whole, compile_cold, docs, quick, steps, dt)
+    echo((docs / f"performance{'_quick' if quick else ''}.md").read_text())
+
+
+def growth(rows, solver, ranks):
+    rs = [r for r in rows if r.get("solver") == solver and r.get("ranks") == ranks
+          and "error" not in r]
+    if len(rs) < 2:
+        return float("nan")
+    n = np.array([r["dofs"] for r in rs], float)
+    t = np.array([r["per_step_s"] for r in rs], float)
+    return float(np.polyfit(np.log(n[-3:]), np.log(t[-3:]), 1)[0])
+
+
+def write(rows, whole, compile_cold, docs: Path, quick: bool, steps: int, dt: float):
+    docs.mkdir(parents=True, exist_ok=True)
+    sfx = "_quick" if quick else ""
+    (docs / f"performance{sfx}.json").write_text(json.dumps(
+        {"rows": rows, "whole": whole, "compile_cold_s": compile_cold}, indent=1))
+    fmt = {k: (lambda v: f"{v:.3f}") for k in ("per_step_s", "assembly_s", "linear_solve_s",
+                                                 "other_s", "compile_s")}
+    table = []
+    for r in rows:
+        if "error" in r:
+            table.append({"cells": f"{r['cells']}x{r['cells']}", "solver": r["solver"],
+                          "ranks": r["ranks"], "other_s": None, "note": r["error"]})
+            continue
+        n = r["steps"]
+        table.append({"cells": f"{r['cells']}x{r['cells']}", "dofs": r["dofs"],
+                      "solver": r["solver"], "ranks": r["ranks"],
+                      "newton/step": f"{r['newton'] / n:.1f}",
+                      "krylov/newton": f"{r['krylov'] / max(r['newton'], 1):.0f}",
+                      "per_step_s": r["per_step_s"], "assembly_s": r["assembly_s"] / n,
+                      "linear_solve_s": r["linear_solve_s"] / n, "other_s": r["other_s"] / n,
+                      "compile_s": r["compile_s"]})
+    L = ["# Where the time goes" + (" (quick version)" if quick else ""), "",
+         f"Machine: {machine()}.", "",
+         f"Produced by `python3 -m run.bench profile{' --quick' if quick else ''}`. The 2D scene "
+         "(`run/scenes/flat_twist_2d.toml`, P1, material gauge) on N x N cells, "
+         f"{steps} implicit Euler steps of {dt:g} from t = 0 (the paper's first steps); times "
+         "per step in seconds. assembly = residual + Jacobian (DOLFINx), linear solve = "
+         "PETSc KSPSolve including the factorization / preconditioner set-up, other = the "
+         "rest of the step (energy, energy-law and orientation measurements, the velocity "
+         "mass solve, Python). Each line is a fresh process with a warm form cache.", "",
+         f"Form compilation: first time (empty cache) {compile_cold:.1f} s, cached "
+         f"{np.median([r['compile_s'] for r in rows if 'compile_s' in r]):.2f} s "
+         "(independent of the mesh).", "",
+         md_table(table, ["cells", "dofs", "solver", "ranks", "newton/step", "krylov/newton",
+                          "per_step_s", "assembly_s", "linear_solve_s", "other_s"], fmt), ""]
+    L += ["Growth of the time per step with the number of unknowns n (least-squares slope of "
+          "log t against log n over the largest three sizes):", ""]
+    g = []
+    for solver in SOLVERS:
+        for ranks in (1, 2):
+            g.append({"solver": solver, "ranks": ranks,
+                      "exponent": f"{growth(rows, solver, ranks):.2f}"})
+    L += [md_table(g, ["solver", "ranks", "exponent"]), ""]
+    big = [r for r in rows if "error" not in r and r["cells"] == max(x["cells"] for x in rows)]
+    sp = []
+    for solver in SOLVERS:
+        r1 = [r for r in big if r["solver"] == solver and r["ranks"] == 1]
+        r2 = [r for r in big if r["solver"] == solver and r["ranks"] == 2]
+        if r1 and r2:
+            sp.append({"solver": solver, "cells": f"{r1[0]['cells']}x{r1[0]['cells']}",
+                       "1 rank [s/step]": f"{r1[0]['per_step_s']:.3f}",
+                       "2 ranks [s/step]": f"{r2[0]['per_step_s']:.3f}",
+                       "speed-up": f"{r1[0]['per_step_s'] / r2[0]['per_step_s']:.2f}"})
+    L += ["1 against 2 MPI ranks at the largest size:", "", md_table(sp, list(sp[0]) if sp else
+                                                                      []), ""]
+    wt = []
+    for r in whole:
+        if "error" in r:
+            wt.append({"solver": r["solver"], "status": r["error"]})
+            continue
+        wt.append({"solver": r["solver"], "status": r["status"], "steps": r["steps"],
+                   "newton": r["newton"], "krylov": r["krylov"],
+                   "time stepping [s]": f"{r['stepping_s']:.1f}",
+                   "E(t=10)": f"{r['energy']:.6g}"})
+    L += ["The shipped 2D scene (8 x 100 cells) from t = 0 to 10 with its adaptive steps "
+          "(up to 0.45), so that the iterative solver also meets the large late steps:", "",
+          md_table(wt, ["solver", "status", "steps", "newton", "krylov", "time stepping [s]",
+                        "E(t=10)"]), ""]
+    (docs / f"performance{sfx}.md").write_text("\n".join(L) + "\n")

@@ -1,0 +1,62 @@
+"""One profiling measurement (run by run.bench.profile in a fresh process; prints a line
+"PROFILE {json}" on rank 0). --cells 0 means the shipped 2D scene's own mesh."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from run._bootstrap import ensure_system_python, init_petsc, split_petsc_args
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    ours, petsc = split_petsc_args(argv, {"--cells", "--steps", "--dt", "--t-end"})
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cells", type=int, required=True)
+    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--dt", type=float, default=1e-4)
+    ap.add_argument("--t-end", type=float, default=None)
+    a = ap.parse_args(ours)
+    init_petsc("gaugeflow-profile", petsc)
+    from mpi4py import MPI
+    from petsc4py import PETSc
+    PETSc.Log.begin()
+    from run.bench.common import run, scene
+    comm = MPI.COMM_WORLD
+    ov = []
+    if a.cells:
+        ov.append(f"surface.cells=[{a.cells}, {a.cells}]")
+    if a.t_end is None:
+        ov += [f"time.dt={a.dt!r}", "time.adaptive=false", f"time.t_end={a.steps * a.dt!r}",
+               "output.times=[]"]
+    else:
+        ov += [f"time.t_end={a.t_end!r}"]
+    sc = scene("flat_twist_2d", ov)
+    t0 = time.perf_counter()
+    r = run(sc, f"/tmp/gaugeflow-profile-{comm.rank}-{a.cells}")
+    total = time.perf_counter() - t0
+    p = r.problem
+    ksp = PETSc.Log.Event("KSPSolve").getPerfInfo()["time"]
+    s = r.summary
+    c = s.get("counters", {})
+    stepping = s["wall_time_s"].get("time_stepping", float("nan"))
+    asm = p.timings["assemble_F"] + p.timings["assemble_J"]
+    # the slowest rank sets the pace
+    stepping, asm, ksp = (comm.allreduce(v, op=MPI.MAX) for v in (stepping, asm, ksp))
+    n = max(c.get("steps", 1), 1)
+    out = {"status": r.status, "dofs": p.describe()["dofs"], "steps": c.get("steps"),
+           "newton": c.get("newton_iterations"), "krylov": c.get("linear_iterations"),
+           "stepping_s": stepping, "per_step_s": stepping / n, "assembly_s": asm,
+           "linear_solve_s": ksp, "other_s": stepping - asm - ksp,
+           "compile_s": p.compile_time, "total_s": total,
+           "energy": s.get("final", {}).get("energy")}
+    if comm.rank == 0:
+        print("PROFILE " + json.dumps(out), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    ensure_system_python("run.bench.profile_one")
+    sys.exit(main())

@@ -1,0 +1,178 @@
+r"""Well-posedness of a gauge/time-derivative pair at a state.
+
+**Principal symbol (Hadamard check).** Linearize the flat flow (forms.flow) about a state with
+field q and perturb with a plane wave of direction n and wave number k. The gauge term gives a
+velocity V^ = i lambda k B_Psi(n)^T mu^, the time derivative feeds it back as
+Phi[V] q = -lambda k^2 B_Phi(n) B_Psi(n)^T mu^, and mu^ ~ K k^2 q^, so
+
+    d/dt q^ = -lambda K k^2 (I + k^2 C(n)) q^ + lower order,   C(n) = B_Phi(n) B_Psi(n)^T,
+
+with B_T(n) W^ := T[W^ n^T] q (the transport operator of the registry applied to a rank-one
+gradient). For consistent pairs C = B B^T is positive semi-definite. If C(n) has an eigenvalue
+with negative real part for an admissible n, perturbations grow like exp(lambda K k^4 |c| t):
+the flow is ill-posed (backward parabolic of fourth order) and no mesh resolves it: the finer
+the mesh, the sooner it blows up. For the registry's pairs this happens exactly for
+(upper, lower) and (lower, upper), with c = -(q.n)^2.
+
+**Spectrum.** ``spectral_abscissa`` computes the largest growth rate of the linearized
+semi-discrete flow at the current state (a dense generalized eigenproblem, for small
+problems); its growth under mesh refinement distinguishes ill-posedness (rates ~ h^-2 or
+h^-4) from a well-posed flow (rates bounded), also at non-uniform states where the symbol
+above is not the whole story.
+"""
+from __future__ import annotations
+
+import numpy as np
+import ufl
+from mpi4py import MPI
+from dolfinx import fem
+
+from . import compat
+
+N_DIRECTIONS = 36
+
+
+class _Batched(np.ndarray):
+    """A stack of matrices whose ``.T`` transposes each matrix (so the registry's operators,
+    written as matrix algebra, act on many points at once)."""
+
+    @property
+    def T(self):
+        return np.swapaxes(np.asarray(self), -1, -2).view(_Batched)
+
+
+def _B(transport, q, n):
+    """B_T(n) for many points: q, n of shape (P, 2) -> (P, 2, 2)."""
+    P = q.shape[0]
+    B = np.zeros((P, 2, 2))
+    for j in range(2):
+        e = np.zeros(2)
+        e[j] = 1.0
+        G = np.einsum("i,pj->pij", e, n).view(_Batched)  # e_j n^T at every point
+        M = transport.operator(G)
+        if M is None:
+            continue
+        B[:, :, j] = np.einsum("pik,pk->pi", np.asarray(M), q)
+    return B
+
+
+def _min_real_eig(C):
+    """Smallest real part of the eigenvalues of 2x2 matrices (P, 2, 2)."""
+    tr = C[:, 0, 0] + C[:, 1, 1]
+    det = C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] * C[:, 1, 0]
+    disc = tr * tr / 4 - det
+    re = np.where(disc >= 0, tr / 2 - np.sqrt(np.abs(disc)), tr / 2)
+    return re
+
+
+class SymbolCheck:
+    """Pointwise Hadamard check of a pair at the quadrature points of the mesh."""
+
+    def __init__(self, problem):
+        self.p = problem
+        geo = problem.geo
+        if geo.codim != 0 or problem.m != 2:
+            raise NotImplementedError("the symbol check is written for flat in-plane scenes")
+        from .solver import _quadrature_points
+        pts = _quadrature_points(problem.mesh, 2)
+        q = problem.flow.blocks.split(problem.y)["q"]
+        self._eq = compat.expression(q, pts)
+        # rows of X_xi^{-1}: current gradients of the parameters; the resolved ones are the
+        # admissible wave directions of a reduced (symmetric) scene
+        self._en = compat.expression(geo.g_inv * geo.X_xi.T, pts)
+        self.reduced = len(problem.surface.chart.fixed) > 0
+        self.n_fixed = len(problem.surface.chart.fixed)
+        self._cells = problem._cells
+        self.consistent = problem.gauge.name == problem.time_derivative.name
+
+    def worst(self):
+        """(min over points and directions of min Re eig C(n) / |q|^2, (y1, y2) there).
+
+        Negative means ill-posed at this state; 0 for consistent pairs."""
+        p = self.p
+        if self.consistent:
+            return 0.0, (np.nan, np.nan)
+        mesh, cells = p.mesh, self._cells
+        q = np.asarray(compat.eval_expression(self._eq, mesh, cells)).reshape(-1, 2)
+        N = np.asarray(compat.eval_expression(self._en, mesh, cells)).reshape(-1, 2, 2)
+        npts = q.shape[0] // max(len(cells), 1)
+        q2 = np.einsum("pi,pi->p", q, q)
+        keep = q2 > 1e-12
+        if self.reduced:
+            dirs = [N[:, self.n_fixed, :]]
+        else:
+            ang = np.pi * np.arange(N_DIRECTIONS) / N_DIRECTIONS
+            dirs = [np.tile([np.cos(a), np.sin(a)], (q.shape[0], 1)) for a in ang]
+        worst = np.full(q.shape[0], np.inf)
+        for n in dirs:
+            n = n / np.linalg.norm(n, axis=1)[:, None]
+            C = np.einsum("pij,pkj->pik", _B(p.time_derivative, q, n), _B(p.gauge, q, n))
+            worst = np.minimum(worst, _min_real_eig(C))
+        worst = np.where(keep, worst / np.maximum(q2, 1e-300), np.inf)
+        if worst.size:
+            k = int(np.argmin(worst))
+            local = (float(worst[k]), tuple(p.surface.Y0[k // npts]))
+        else:
+            local = (np.inf, (np.nan, np.nan))
+        allv = p.comm.allgather(local)
+        w, where = min(allv, key=lambda a: a[0])
+        return (0.0 if not np.isfinite(w) else w), where
+
+
+def set_state_rate(problem):
+    """Set problem.ydot to the semi-discrete rate at the state: V = -lambda grad_L2 E and
+    qdot from F_q (mu's rate does not enter F)."""
+    from forms.flow import split_state
+    from gauges import vector as vg
+    p = problem
+    p.energy_law()  # computes p.V
+    geo = p.geo
+    u, q, mu = split_state(p.y, p.flow.blocks)
+    r = ufl.TestFunction(p.Vc)
+    rhs = -p.lam * mu
+    conv = vg.convective_term(p.time_derivative, geo, q, p.V)
+    if conv is not None:
+        rhs = rhs + conv
+    qdot = fem.Function(p.Vc)
+    p._mass_solve(compat.compile_form(ufl.inner(rhs, r) * geo.dA), qdot)
+    ydot = np.zeros_like(p.ydot.x.array)
+    ydot[p.maps["u"]] = p.V.x.array
+    ydot[p.maps["q"]] = qdot.x.array
+    p.ydot.x.array[:] = ydot
+    p.ydot.x.scatter_forward()
+
+
+def spectral_abscissa(problem, max_dofs: int = 6000) -> float:
+    """max Re sigma over the finite eigenvalues of (J_y + sigma J_ydot) v = 0, the
+    linearization of F(y, ydot) = 0 at the current state with its own rate (serial, dense)."""
+    import scipy.linalg
+    import dolfinx.fem.petsc as fem_petsc
+    p = problem
+    if p.comm.size != 1:
+        raise NotImplementedError("spectral_abscissa is serial")
+    n = p.W.dofmap.index_map.size_global
+    if n > max_dofs:
+        raise ValueError(f"{n} dofs: too large for a dense eigenvalue problem")
+    set_state_rate(p)
+    dy = ufl.TrialFunction(p.W)
+    mats = []
+    for target in (p.y, p.ydot):
+        A = fem_petsc.assemble_matrix(compat.compile_form(ufl.derivative(p.flow.F, target, dy)))
+        A.assemble()
+        mats.append(A.convert("dense").getDenseArray().copy())
+    w = scipy.linalg.eig(-mats[0], mats[1], right=False)
+    w = w[np.isfinite(w)]
+    return float(np.max(w.real))
+
+
+def local_growth_order(sigmas, hs) -> float:
+    """Observed exponent beta in sigma ~ h^-beta from the last two resolutions."""
+    s = np.asarray(sigmas, float)
+    h = np.asarray(hs, float)
+    if s[-1] <= 0 or s[-2] <= 0:
+        return 0.0
+    return float(np.log(s[-1] / s[-2]) / np.log(h[-2] / h[-1]))
+
+
+__all__ = ["SymbolCheck", "set_state_rate", "spectral_abscissa", "local_growth_order",
+           "MPI"]
