@@ -48,7 +48,8 @@ def build_problem(scene: dict, comm=MPI.COMM_WORLD, petsc_prefix: str = "gf_"):
     problem = GradientFlow(surface, energy, GAUGES[f["gauge"]],
                            TIME_DERIVATIVES[f["time_derivative"]], d["degree"], qdeg,
                            f["mobility"], petsc_options=scene.get("petsc"),
-                           prefix=petsc_prefix)
+                           prefix=petsc_prefix,
+                           reuse_preconditioner=scene["solver"]["reuse_preconditioner"])
     return problem
 
 

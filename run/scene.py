@@ -139,6 +139,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "degree": Key(int, 1, "Lagrange degree of u, q, mu", _degree),
         "quadrature_degree": Key(int, 0, "quadrature degree (0: 2*degree + 2)", _nonneg),
     },
+    "solver": {
+        "reuse_preconditioner": Key(int, 0, "refactor the LU preconditioner of GMRES every n "
+                                    "Newton iterations (and after failures or large step "
+                                    "changes); 1: plain LU every iteration; 0: automatic (1 "
+                                    "in 1D, 5 in 2D)",
+                                    lambda v: None if 0 <= v <= 1000 else "must be in [0, 1000]"),
+    },
     "output": {
         "times": Key(list, [0.0, 0.016, 1.0, 10.0], "snapshot times (t_end is always added; "
                      "times beyond t_end are ignored)", _times),

@@ -32,23 +32,23 @@ PREFIX = "gf_"
 
 DEFAULT_PETSC = {
     "snes_type": "newtonls",
-    "snes_linesearch_type": "basic",
+    # backtracking: a Newton step that folds the surface (NaN residual, see _ifunction) or
+    # does not decrease |F| is shortened instead of failing the whole time step
+    "snes_linesearch_type": "bt",
     "snes_rtol": 1e-9,
     "snes_atol": 1e-10,
     "snes_stol": 1e-10,  # stagnation at round-off (e.g. strongly compressed cells) is convergence
     "snes_max_it": 25,
     # Linear solver (run.bench profile, docs/performance.md): GMRES preconditioned by an LU
-    # factorization (MUMPS) that is recomputed only every 5th Newton iteration and reused
-    # across time steps. The factorization dominates the cost in 2D; reusing it halves to
-    # thirds the run time, and unlike ILU-preconditioned GMRES it stays robust at the
-    # large steps of an adaptive run. -gf_ksp_type preonly -gf_snes_lag_preconditioner 1
-    # gives plain LU.
+    # factorization (MUMPS) of a Jacobian that is refreshed only every few Newton iterations
+    # (solver.reuse_preconditioner), after a failed solve, or when the step changes a lot.
+    # The factorization dominates the cost in 2D; reusing it is 2-3x faster than plain LU,
+    # and unlike ILU-preconditioned GMRES it stays robust at the large steps of an adaptive
+    # run. solver.reuse_preconditioner = 1 gives plain LU (KSP preonly).
     "ksp_type": "gmres",
     "ksp_rtol": 1e-8,
     "ksp_max_it": 200,
     "pc_type": "lu",
-    "snes_lag_preconditioner": 5,
-    "snes_lag_preconditioner_persists": True,
     "ts_max_snes_failures": -1,
     "ts_max_reject": 12,
     "ts_error_if_step_fails": False,
@@ -107,7 +107,7 @@ class GradientFlow:
 
     def __init__(self, surface, energy, gauge, time_derivative, degree: int,
                  quadrature_degree: int, mobility: float, petsc_options: dict | None = None,
-                 prefix: str = PREFIX):
+                 prefix: str = PREFIX, reuse_preconditioner: int = 5):
         self.surface = surface
         self.mesh = mesh = surface.mesh
         self.comm = mesh.comm
@@ -117,6 +117,11 @@ class GradientFlow:
         self.degree = degree
         self.quadrature_degree = quadrature_degree
         self.prefix = prefix
+        # 0 = automatic: LU is cheap in 1D (plain LU, KSP preonly); in 2D the factorization
+        # dominates and is reused over 5 Newton iterations (docs/performance.md)
+        self.reuse = int(reuse_preconditioner) or (1 if surface.tdim == 1 else 5)
+        self._since, self._failures_seen, self._built_shift = 0, 0, None
+        self.preconditioner_builds = 0
         command_line_options()  # snapshot before any of our settings
         self.petsc_options = dict(petsc_options or {})
         m = surface.chart.m
@@ -319,13 +324,33 @@ class GradientFlow:
         t0 = time.perf_counter()
         self._load(x, xdot)
         self.shift.value = shift
-        P.zeroEntries()
-        fem_petsc.assemble_matrix(P, self._J)
-        P.assemble()
-        if J != P:
-            J.assemble()
+        J.zeroEntries()
+        fem_petsc.assemble_matrix(J, self._J)
+        J.assemble()
+        if P != J and self._refresh_preconditioner(ts, shift):
+            # re-assembling bumps P's state, so PETSc refactors it; otherwise the factorization
+            # of the old P is reused as the preconditioner of GMRES on the exact Jacobian J
+            P.zeroEntries()
+            fem_petsc.assemble_matrix(P, self._J)
+            P.assemble()
         self.timings["assemble_J"] += time.perf_counter() - t0
         return True
+
+    def _refresh_preconditioner(self, ts, shift) -> bool:
+        """Rebuild the reused preconditioner every ``reuse`` Jacobians, after a failed nonlinear
+        solve (a stale factorization that made GMRES fail would make the retries fail too),
+        and when the shift 1/dt changed by more than a factor 2 since it was built."""
+        failures = ts.getSNESFailures()
+        self._since += 1
+        stale = (self._since >= self.reuse or failures != self._failures_seen
+                 or self._built_shift is None
+                 or not 0.5 <= shift / self._built_shift <= 2.0)
+        if stale:
+            self._since = 0
+            self._failures_seen = failures
+            self._built_shift = shift
+            self.preconditioner_builds += 1
+        return stale
 
     def make_ts(self, scheme, dt: float, adaptive: bool, rtol: float, atol: float,
                 dt_min: float, dt_max: float):
@@ -333,6 +358,8 @@ class GradientFlow:
         ts.setOptionsPrefix(self.prefix)
         defaults = dict(DEFAULT_PETSC)
         solver = _lu_solver_type()
+        if self.reuse == 1:
+            defaults["ksp_type"] = "preonly"
         chosen_pc = command_line_options().get(self.prefix + "pc_type",
                                                 self.petsc_options.get("pc_type", "lu"))
         if solver and chosen_pc in ("lu", "cholesky"):
@@ -345,7 +372,11 @@ class GradientFlow:
         ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
         ts.setEquationType(PETSc.TS.EquationType.IMPLICIT)
         ts.setIFunction(self._ifunction, self._Fvec)
-        ts.setIJacobian(self._ijacobian, self._Jmat, self._Jmat)
+        if self.reuse > 1:
+            self._Pmat = fem_petsc.create_matrix(self._J)   # same sparsity, own values
+            ts.setIJacobian(self._ijacobian, self._Jmat, self._Pmat)
+        else:
+            ts.setIJacobian(self._ijacobian, self._Jmat, self._Jmat)
         ts.setTime(0.0)
         ts.setTimeStep(dt)
         ts.setMaxTime(1e300)
@@ -391,7 +422,8 @@ class GradientFlow:
                 "linear_iterations": ts.getKSPIterations(),
                 "rejected_steps": ts.getStepRejections(),
                 "failed_nonlinear_solves": ts.getSNESFailures(),
-                "folded_newton_iterates": self.tangled_iterates}
+                "folded_newton_iterates": self.tangled_iterates,
+                "preconditioner_builds": self.preconditioner_builds}
 
     def check_state(self, t: float, tangle_tol: float):
         """Raise RunStopped if the accepted state is not finite or (nearly) folded."""

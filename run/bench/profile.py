@@ -20,11 +20,14 @@ import numpy as np
 
 from .common import machine, md_table
 
+# (scene overrides, PETSc options) per solver
 SOLVERS = {
-    "direct (MUMPS LU)": [],
-    "iterative (GMRES + ILU(0))": ["-gf_ksp_type", "gmres", "-gf_pc_type", "bjacobi",
-                                   "-gf_sub_pc_type", "ilu", "-gf_ksp_rtol", "1e-10",
-                                   "-gf_ksp_atol", "1e-14", "-gf_ksp_max_it", "500"],
+    "direct (LU every Newton iteration)": (["solver.reuse_preconditioner=1"], []),
+    "default (GMRES + LU reused 5x)": ([], []),
+    "iterative (GMRES + ILU(0))": (["solver.reuse_preconditioner=1"],
+                                   ["-gf_ksp_type", "gmres", "-gf_pc_type", "bjacobi",
+                                    "-gf_sub_pc_type", "ilu", "-gf_ksp_rtol", "1e-10",
+                                    "-gf_ksp_atol", "1e-14", "-gf_ksp_max_it", "500"]),
 }
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -38,7 +41,10 @@ def one(cells: int, ranks: int, solver: str, steps: int, dt: float, home=None,
            str(steps), "--dt", repr(dt)]
     if t_end is not None:
         cmd += ["--t-end", repr(t_end)]
-    cmd += SOLVERS[solver]
+    sets, opts = SOLVERS[solver]
+    for x in sets:
+        cmd += ["--set", x]
+    cmd += opts
     if ranks > 1:
         cmd = [shutil.which("mpirun") or "mpirun", "--oversubscribe", "-n", str(ranks)] + cmd
     try:
@@ -62,7 +68,7 @@ def main(quick: bool, docs: Path, work: Path, echo=print):
     rows = []
     with tempfile.TemporaryDirectory() as cold:
         echo("  cold form compilation (empty cache)")
-        c = one(sizes[0], 1, "direct (MUMPS LU)", 1, dt, home=cold)
+        c = one(sizes[0], 1, "default (GMRES + LU reused 5x)", 1, dt, home=cold)
     compile_cold = c.get("compile_s")
     for N in sizes:
         for solver in SOLVERS:
@@ -108,22 +114,25 @@ def write(rows, whole, compile_cold, docs: Path, quick: bool, steps: int, dt: fl
                       "newton/step": f"{r['newton'] / n:.1f}",
                       "krylov/newton": f"{r['krylov'] / max(r['newton'], 1):.0f}",
                       "per_step_s": r["per_step_s"], "assembly_s": r["assembly_s"] / n,
-                      "linear_solve_s": r["linear_solve_s"] / n, "other_s": r["other_s"] / n,
+                      "linear_solve_s": r["linear_solve_s"] / n,
+                      "of which LU": r["factorization_s"] / n, "other_s": r["other_s"] / n,
                       "compile_s": r["compile_s"]})
     L = ["# Where the time goes" + (" (quick version)" if quick else ""), "",
          f"Machine: {machine()}.", "",
          f"Produced by `python3 -m run.bench profile{' --quick' if quick else ''}`. The 2D scene "
          "(`run/scenes/flat_twist_2d.toml`, P1, material gauge) on N x N cells, "
          f"{steps} implicit Euler steps of {dt:g} from t = 0 (the paper's first steps); times "
-         "per step in seconds. assembly = residual + Jacobian (DOLFINx), linear solve = "
-         "PETSc KSPSolve including the factorization / preconditioner set-up, other = the "
-         "rest of the step (energy, energy-law and orientation measurements, the velocity "
-         "mass solve, Python). Each line is a fresh process with a warm form cache.", "",
+         "per step in seconds. assembly = residual + Jacobian (DOLFINx), linear solve = the "
+         "rest of PETSc's TSStep (factorization or preconditioner set-up, Krylov iterations; "
+         "'of which LU' = MatLUFactorNum), other = the rest of the step (energy, energy-law and "
+         "orientation measurements with the velocity mass solve, Python). Each line is a "
+         "fresh process with a warm form cache.", "",
          f"Form compilation: first time (empty cache) {compile_cold:.1f} s, cached "
          f"{np.median([r['compile_s'] for r in rows if 'compile_s' in r]):.2f} s "
          "(independent of the mesh).", "",
          md_table(table, ["cells", "dofs", "solver", "ranks", "newton/step", "krylov/newton",
-                          "per_step_s", "assembly_s", "linear_solve_s", "other_s"], fmt), ""]
+                          "per_step_s", "assembly_s", "linear_solve_s", "of which LU",
+                          "other_s"], {**fmt, "of which LU": lambda v: f"{v:.3f}"}), ""]
     L += ["Growth of the time per step with the number of unknowns n (least-squares slope of "
           "log t against log n over the largest three sizes):", ""]
     g = []

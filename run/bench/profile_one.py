@@ -12,12 +12,13 @@ from run._bootstrap import ensure_system_python, init_petsc, split_petsc_args
 
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
-    ours, petsc = split_petsc_args(argv, {"--cells", "--steps", "--dt", "--t-end"})
+    ours, petsc = split_petsc_args(argv, {"--cells", "--steps", "--dt", "--t-end", "--set"})
     ap = argparse.ArgumentParser()
     ap.add_argument("--cells", type=int, required=True)
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--dt", type=float, default=1e-4)
     ap.add_argument("--t-end", type=float, default=None)
+    ap.add_argument("--set", action="append", default=[])
     a = ap.parse_args(ours)
     init_petsc("gaugeflow-profile", petsc)
     from mpi4py import MPI
@@ -33,23 +34,28 @@ def main(argv=None):
                "output.times=[]"]
     else:
         ov += [f"time.t_end={a.t_end!r}"]
-    sc = scene("flat_twist_2d", ov)
+    sc = scene("flat_twist_2d", ov + a.set)
     t0 = time.perf_counter()
     r = run(sc, f"/tmp/gaugeflow-profile-{comm.rank}-{a.cells}")
     total = time.perf_counter() - t0
     p = r.problem
-    ksp = PETSc.Log.Event("KSPSolve").getPerfInfo()["time"]
+    # TS step time = assembly (our callbacks) + linear solver (factorization, Krylov) + the
+    # small SNES/TS overhead; the rest of a step is our own measurements and output
+    tsstep = PETSc.Log.Event("TSStep").getPerfInfo()["time"]
+    factor = PETSc.Log.Event("MatLUFactorNum").getPerfInfo()["time"]
     s = r.summary
     c = s.get("counters", {})
     stepping = s["wall_time_s"].get("time_stepping", float("nan"))
     asm = p.timings["assemble_F"] + p.timings["assemble_J"]
     # the slowest rank sets the pace
-    stepping, asm, ksp = (comm.allreduce(v, op=MPI.MAX) for v in (stepping, asm, ksp))
+    stepping, asm, tsstep, factor = (comm.allreduce(v, op=MPI.MAX)
+                                     for v in (stepping, asm, tsstep, factor))
+    ksp = tsstep - asm
     n = max(c.get("steps", 1), 1)
     out = {"status": r.status, "dofs": p.describe()["dofs"], "steps": c.get("steps"),
            "newton": c.get("newton_iterations"), "krylov": c.get("linear_iterations"),
            "stepping_s": stepping, "per_step_s": stepping / n, "assembly_s": asm,
-           "linear_solve_s": ksp, "other_s": stepping - asm - ksp,
+           "linear_solve_s": ksp, "factorization_s": factor, "other_s": stepping - tsstep,
            "compile_s": p.compile_time, "total_s": total,
            "energy": s.get("final", {}).get("energy")}
     if comm.rank == 0:
