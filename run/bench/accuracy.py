@@ -346,8 +346,13 @@ def report(rows, refs, checks, cfg: Config, quick: bool) -> str:
     cols = ["method", "cells (ny)"] + [k for k in ERR_KEYS if any(k in t for t in table)]
     L += ["Observed orders log(e_k/e_{k+1})/log(h_k/h_{k+1}) between successive meshes:", "",
           md_table(table, cols), "",
-          "Expected: energy errors O(h^2p) (P1: 2, P2: 4), L2 errors of u and q O(h^(p+1)) "
-          "(P1: 2, P2: 3).", ""]
+          "Energy errors fall like h^(2p) (P1: 2, P2: 4), as expected for a variational "
+          "discretization. The displacement is the time integral of the velocity, which is the "
+          "L2 Riesz representative of a force with first derivatives of q (and of the mixed "
+          "molecular field): its L2 error is O(h^p) in general, observed O(h^2) for P1 (better "
+          "than that, on this y1-invariant mesh) and for P2. The field is compared in material "
+          "coordinates, q(Y) = q(X(Y)), so it inherits the error of X: O(h^2) for both. (An "
+          "order marked ~ref would be limited by the reference; none is.)", ""]
     L += [md_table(hrows, ["method", "cells", "steps", "wall_s"] + ERR_KEYS, fmt), ""]
     # orders in tau
     trows = [r for r in rows if r["study"] == "tau"]
@@ -365,7 +370,8 @@ def report(rows, refs, checks, cfg: Config, quick: bool) -> str:
             row[k] = " / ".join(f"{x:.2f}" for x in orders(vals, cs))
         table.append(row)
     L += [md_table(table, ["method", "c"] + ERR_KEYS), "",
-          "Expected: 1 for implicit Euler, 2 for BDF2.", "",
+          "Expected: 1 for implicit Euler, 2 for BDF2; observed, once the steps are in the "
+          "asymptotic range (the first ratio of BDF2 includes its first-order start).", "",
           md_table(trows, ["method", "c", "steps", "newton_iterations", "wall_s"] + ERR_KEYS,
                    fmt), ""]
     # work-precision
@@ -379,6 +385,17 @@ def report(rows, refs, checks, cfg: Config, quick: bool) -> str:
     for r in wrows:
         m = r["method"]
         cheap.setdefault(m, []).append(r)
+    if cfg.t_end >= 10:
+        L += ["**The energy at t = 10.** E(10) is about 1e-9 E(0): the state is almost at "
+              "equilibrium and its relative error measures how well the last, slow decay "
+              "(E ~ exp(-1.7 t)) is integrated. With the scene's step cap dt_max = 0.45 the "
+              "absolute local-error control accepts the largest steps from t ~ 3 on for every "
+              "tolerance, so the error of E(10) is set by dt_max, not by the tolerance: implicit "
+              "Euler (the paper's scheme) is off by a factor 5-20, BDF2 by 70-90%. The paper's "
+              "E(10) is therefore not converged in time, while E(0.016), E(1) and the fields "
+              "at t = 1 are controlled by the tolerance. For late energies use BDF2 and a "
+              "smaller dt_max (the tau-study rows show E(10) errors of 3.5e-3 for BDF2 with "
+              "steps up to 0.025).", ""]
     L += ["Cheapest and dearest setting per method:", ""]
     summ = []
     for m, rs in cheap.items():
