@@ -240,8 +240,18 @@ def write(rows, evidence, docs: Path, quick: bool, spectra_ny, stop_ny):
           "parameterization reached output.tangle_tol = 1e-3: the material map folds (the "
           "field and the energy stay smooth; an observer parameterization would continue).",
           "", "Where a case needed it the scheme was improved rather than the case dropped: "
-          "Newton now accepts stagnation at round-off (relative step 1e-12), which made the "
-          "10:1-compressed lower-convected case run instead of failing at t = 1.6e-6, and "
-          "consistent pairs reject and halve any step that raises the energy "
-          "(time.energy_control), so their energy is monotone by construction.", ""]
+          "Newton accepts stagnation at round-off (relative step 1e-10) and backtracks (bt line "
+          "search) when a step would fold the surface, which made the 10:1-compressed "
+          "lower-convected case run instead of failing at t = 1.6e-6 and removed the rejected "
+          "steps of fine P2 meshes; the first adaptive step is limited to a 1% energy change "
+          "(the 10:1 compression relaxes on a time scale far below 1e-4, and stepping over it "
+          "blindly broke the energy law by a factor 360); a reused LU preconditioner is "
+          "refreshed after any failed solve; and consistent pairs reject and halve any step "
+          "that raises the energy (time.energy_control), so their energy is monotone by "
+          "construction. Large fixed steps (tau = 0.1) complete and dissipate, but the run "
+          "warns that its energy law holds only to 20-280% over the run: implicit Euler with "
+          "steps of ten relaxation times is stable, not accurate.",
+          "", "The energy rises only in the pairs marked unstable or ill-posed; the four "
+          "inconsistent pairs that complete dissipate monotonically (column monotone; the CSV "
+          "column energy_rise lists any step where E rises).", ""]
     (docs / f"hard_cases{sfx}.md").write_text("\n".join(L) + "\n")
