@@ -166,4 +166,42 @@ def write(rows, whole, compile_cold, docs: Path, quick: bool, steps: int, dt: fl
           "(up to 0.45), so that the iterative solver also meets the large late steps:", "",
           md_table(wt, ["solver", "status", "steps", "newton", "krylov", "time stepping [s]",
                         "E(t=10)"]), ""]
+    L += ["## The default", "", decision(rows, whole), ""]
     (docs / f"performance{sfx}.md").write_text("\n".join(L) + "\n")
+
+
+def decision(rows, whole) -> str:
+    """Which solver is the default, from the numbers above."""
+    def per_step(solver, cells, ranks=1):
+        r = [x for x in rows if x.get("solver") == solver and x.get("cells") == cells
+             and x.get("ranks") == ranks and "error" not in x]
+        return r[0]["per_step_s"] if r else float("nan")
+    big = max(r["cells"] for r in rows)
+    d, l, i = ("direct (LU every Newton iteration)", "default (GMRES + LU reused 5x)",
+               "iterative (GMRES + ILU(0))")
+    w = {r["solver"]: r for r in whole}
+    ok = {k: ("error" not in r and r.get("status") == "completed") for k, r in w.items()}
+    txt = (f"At {big}x{big} cells the time per step is {per_step(d, big):.2f} s with plain LU, "
+           f"{per_step(l, big):.2f} s with GMRES preconditioned by an LU reused over 5 Newton "
+           f"iterations, and {per_step(i, big):.2f} s with ILU(0)-preconditioned GMRES, on the "
+           "paper's first (small) steps. ")
+    if ok.get(i):
+        txt += (f"On the whole adaptive run ILU-GMRES completes in "
+                f"{w[i]['stepping_s']:.1f} s. ")
+    else:
+        txt += ("On the whole adaptive run ILU-GMRES stops converging once the steps grow "
+                "(the Jacobian loses the mass-matrix dominance that makes ILU(0) work), PETSc "
+                "keeps halving the step, and the run "
+                + (w[i].get("error", "did not complete") if i in w else "was not run") + ". ")
+    if ok.get(d) and ok.get(l):
+        txt += (f"Plain LU takes {w[d]['stepping_s']:.1f} s and the reused LU "
+                f"{w[l]['stepping_s']:.1f} s for that run. ")
+    txt += ("The default is therefore GMRES with the reused LU preconditioner in 2D: it is "
+            "robust at every step size (the factorization is refreshed after a failed solve "
+            "and when the step changes by more than a factor 2) and cheaper than plain LU "
+            "because the factorization, which dominates the cost, is done about a third as "
+            "often. In 1D the factorization is cheap and plain LU is the default (reusing it "
+            "there cost more Krylov and Newton work than it saved). ILU-GMRES is the fastest "
+            "choice for runs with small fixed steps: `-gf_ksp_type gmres -gf_pc_type bjacobi "
+            "-gf_sub_pc_type ilu --set solver.reuse_preconditioner=1`.")
+    return txt
