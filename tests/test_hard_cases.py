@@ -16,11 +16,12 @@ ILL_POSED = [("upper", "lower"), ("lower", "upper")]
 WELL_POSED_INCONSISTENT = [("lower", "jaumann"), ("jaumann", "lower"), ("jaumann", "material")]
 
 
-@pytest.mark.parametrize("name,what,ov", SINGLE + [TANGLE], ids=[c[0] for c in SINGLE + [TANGLE]])
-@pytest.mark.parametrize("gauge", list(GAUGES))
-def test_hard_case_completes_or_stops_cleanly(name, what, ov, gauge, tmp_path):
-    if (name, what, ov) == TANGLE and gauge != "material":
-        pytest.skip("the tangling case is the material model")
+CASES = [(c, g) for c in SINGLE for g in GAUGES] + [(TANGLE, "material")]
+
+
+@pytest.mark.parametrize("case,gauge", CASES, ids=[f"{c[0]}-{g}" for c, g in CASES])
+def test_hard_case_completes_or_stops_cleanly(case, gauge, tmp_path):
+    name, what, ov = case
     r = run(scene("flat_twist_1d", ov + [f"flow.gauge={gauge}", "surface.cells=[4, 50]"]),
             tmp_path)
     a = analyse(r)
