@@ -84,3 +84,18 @@ def test_symbol_agrees_with_the_spectrum_under_refinement(gauge, td, beta_min, b
     beta = local_growth_order(sig, [1 / n for n in ns])
     assert beta_min < beta < beta_max, (sig, beta)
     assert (min(sym) < -0.1) == (beta_min > 1)
+
+
+@pytest.mark.parametrize("tol", [0.5, 0.05])
+def test_tangle_threshold_stops_the_run(tol, tmp_path):
+    # The accepted state is checked against output.tangle_tol (not only the Newton iterates
+    # against 0): a larger threshold stops the folding run earlier, with every logged state
+    # above it and the stop naming the value that crossed it.
+    _, _, ov = TANGLE
+    r = run(scene("flat_twist_1d", ov + ["surface.cells=[4, 50]", f"output.tangle_tol={tol}"]),
+            tmp_path)
+    assert r.stop is not None and r.stop.kind == "tangled", r.stop
+    assert f"<= {tol:g}" in str(r.stop)
+    omins = np.array([row["orientation_min"] for row in r.log.rows])
+    assert omins.min() > tol and omins[0] == pytest.approx(1.0)
+    assert r.stop.t < 0.009   # before the default threshold 1e-3 is reached (t ~ 0.0089)
