@@ -143,16 +143,16 @@ def run_members(scene_path, common, members, extra, out: Path, comm, echo=print)
 
 def write_report(results, out: Path, title: str):
     from run import plots
-    from run.output import read_energy_csv
-    times = sorted({round(sn["t"], 12) for r in results if r.get("summary")
-                    for sn in r["summary"].get("snapshots", [])})
+    from run.output import md_table, read_energy_csv, snapshot_energies
+    times = sorted({t for r in results if r.get("summary")
+                    for t in snapshot_energies(r["summary"])})
     cols = ["member", "status"] + [f"E(t={t:g})" for t in times] + [
         "final_t", "final_energy", "steps", "newton_iterations", "compile_s", "stepping_s",
         "message"]
     rows = []
     for r in results:
         s = r.get("summary") or {}
-        snaps = {round(sn["t"], 12): sn.get("energy") for sn in s.get("snapshots", [])}
+        snaps = snapshot_energies(s)
         c, w, f = s.get("counters", {}), s.get("wall_time_s", {}), s.get("final", {})
         row = {"member": r["member"], "status": r["status"], "message": r["message"],
                "final_t": f.get("t"), "final_energy": f.get("energy"),
@@ -166,10 +166,7 @@ def write_report(results, out: Path, title: str):
         wr.writeheader()
         wr.writerows(rows)
 
-    def fmt(v):
-        return "" if v is None else (f"{v:.6g}" if isinstance(v, float) else str(v))
-    md = [f"# {title}", "", "| " + " | ".join(cols[:-1]) + " |", "|" + "---|" * (len(cols) - 1)]
-    md += ["| " + " | ".join(fmt(row[c]) for c in cols[:-1]) + " |" for row in rows]
+    md = [f"# {title}", "", md_table(rows, cols[:-1], float_fmt=".6g")]
     failed = [row for row in rows if row["message"]]
     if failed:
         md += ["", "Members that did not complete:", ""]

@@ -24,12 +24,13 @@ def label(s):
 
 
 def table(runs) -> str:
-    times = sorted({round(sn["t"], 12) for s, _ in runs for sn in s.get("snapshots", [])})
+    from run.output import md_table, snapshot_energies
+    times = sorted({t for s, _ in runs for t in snapshot_energies(s)})
     head = ["model", "status"] + [f"E(t={t:g})" for t in times] + \
         ["f1 range", "f2 range", "steps", "compile [s]", "stepping [s]"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    rows = []
     for s, _ in runs:
-        snaps = {round(sn["t"], 12): sn.get("energy") for sn in s.get("snapshots", [])}
+        snaps = snapshot_energies(s)
         fin = s.get("final", {})
         rng = lambda k: (f"[{fin[k][0]:.4f}, {fin[k][1]:.4f}]" if k in fin else "-")  # noqa: E731
         w = s.get("wall_time_s", {})
@@ -38,8 +39,8 @@ def table(runs) -> str:
             rng("f1_range"), rng("f2_range"), str(s.get("counters", {}).get("steps", "-")),
             f"{w.get('form_compilation', float('nan')):.2f}",
             f"{w.get('time_stepping', float('nan')):.2f}"]
-        lines.append("| " + " | ".join(row) + " |")
-    return "\n".join(lines)
+        rows.append(dict(zip(head, row)))
+    return md_table(rows, head)
 
 
 def main(argv=None):

@@ -62,6 +62,29 @@ def _fmt(v):
     return v
 
 
+
+def snapshot_energies(summary: dict) -> dict[float, float | None]:
+    """{snapshot time (rounded to 1e-12): energy} from a summary.json."""
+    return {round(sn["t"], 12): sn.get("energy") for sn in summary.get("snapshots", [])}
+
+
+def md_table(rows: list[dict], cols: list[str], fmt=None, float_fmt: str = ".3g") -> str:
+    """A markdown table of ``rows`` (dicts) in the column order ``cols``; ``fmt`` maps a
+    column to a formatter, other floats use ``float_fmt``, None and "" print as empty."""
+    fmt = fmt or {}
+
+    def f(c, v):
+        if v is None or v == "":
+            return ""
+        if c in fmt:
+            return fmt[c](v)
+        if isinstance(v, float):
+            return format(v, float_fmt)
+        return str(v)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(f(c, r.get(c)) for c in cols) + " |" for r in rows]
+    return "\n".join(lines)
+
 def read_energy_csv(path) -> dict[str, np.ndarray]:
     with open(path) as fh:
         rows = list(csv.DictReader(fh))

@@ -25,7 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import machine, md_table, run, scene
+from run.output import md_table
+
+from .common import machine, run, scene
 from .errors import Reference1D, l2_errors
 
 ERR_KEYS = ["E(0.016)", "E(1)", "E(10)", "u(1)", "q(1)"]  # the full study's error columns

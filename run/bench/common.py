@@ -1,4 +1,4 @@
-"""Shared pieces of the benchmarks: quiet runs, machine description, markdown tables."""
+"""Shared pieces of the benchmarks: quiet runs and the machine description."""
 from __future__ import annotations
 
 import os
@@ -55,19 +55,3 @@ def machine() -> str:
         pass
     return (f"{cpu}, {os.cpu_count()} cores{mem}; Debian {v.get('debian', '?')}, "
             f"DOLFINx {v['dolfinx']}, PETSc {v['petsc']}, Python {v['python']}")
-
-
-def md_table(rows: list[dict], cols: list[str], fmt=None) -> str:
-    fmt = fmt or {}
-
-    def f(c, v):
-        if v is None or v == "":
-            return ""
-        if c in fmt:
-            return fmt[c](v)
-        if isinstance(v, float):
-            return f"{v:.3g}"
-        return str(v)
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(f(c, r.get(c)) for c in cols) + " |" for r in rows]
-    return "\n".join(lines)

@@ -16,8 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from gauges.vector import GAUGES, TIME_DERIVATIVES
-from run.output import read_energy_csv
-from .common import machine, md_table, run, scene
+from run.output import md_table, read_energy_csv
+
+from .common import machine, run, scene
 
 STOP_KINDS = {"tangled", "ill-posed", "unstable", "dt-underflow", "diverged", "nan"}
 HALF_TURN = ["cos(pi/2*sin(pi*y)**2)", "sin(pi/2*sin(pi*y)**2)"]

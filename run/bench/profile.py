@@ -18,7 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import machine, md_table
+from run.output import md_table
+
+from .common import machine
 
 # (scene overrides, PETSc options) per solver
 SOLVERS = {
