@@ -1,59 +1,73 @@
-"""python3 -m run SCENE.toml [--set key=value ...] [--out DIR] [PETSc options]
+"""python3 -m run SCENE.toml [--set key=value ...] [--out DIR] [--overwrite] [PETSc options]
 
 Runs one scene (see run/scenes/ and the README). PETSc options go to the solver's options
-prefix gf_, e.g. -gf_ts_type bdf -gf_snes_monitor. Exit codes: 0 completed, 2 bad input,
-3 the run stopped early (what was computed is in the output folder).
+prefix gf_, e.g. -gf_ts_type bdf -gf_snes_monitor. Exit codes: 0 completed, 1 internal error,
+2 bad input, 3 the run stopped early (what was computed is in the output folder), 128+n
+stopped by signal n (130 Ctrl-C, 143 SIGTERM).
 """
 from __future__ import annotations
 
-import argparse
 import sys
-import traceback
 from pathlib import Path
 
 from run._bootstrap import ensure_system_python, init_petsc, split_petsc_args
+from run import cli
+
+OUR_OPTIONS = {"--set", "--out"}
 
 
 def parser():
-    ap = argparse.ArgumentParser(prog="python3 -m run", description=__doc__.split("\n\n")[1],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = cli.ArgumentParser(prog="python3 -m run", description=__doc__.split("\n\n")[1],
+                            formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
     ap.add_argument("scene", help="scene file (TOML), e.g. run/scenes/flat_twist_1d.toml")
     ap.add_argument("--set", dest="overrides", action="append", default=[],
                     metavar="KEY=VALUE", help="override a scene key (value parsed as TOML, "
                     "else a string), e.g. --set flow.gauge=jaumann; repeatable")
     ap.add_argument("--out", default=None, help="output folder (default results/<scene name>)")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="replace the files of a previous run in the output folder")
     return ap
 
 
-def main(argv=None):
-    argv = sys.argv[1:] if argv is None else argv
-    ours, petsc = split_petsc_args(argv, {"--set", "--out"})
-    args = parser().parse_args(ours)
-    init_petsc("gaugeflow", petsc)
-    from mpi4py import MPI
-    from run import scene as scene_mod
-    from run.errors import GaugeflowError
-    from run.evolve import Run
+def start_petsc(prog: str, petsc_args: list[str]):
+    """PETSc and dolfinx, signal handlers, and the check that every command-line option is
+    one something will read."""
+    from run import signals
+    from run.errors import InputError
+    init_petsc(prog, petsc_args)
+    signals.install()
+    from run import petsc_options
+    bad = petsc_options.unprefixed_leftovers()
+    if bad:
+        raise InputError(f"unknown option {bad[0]}")
 
-    comm = MPI.COMM_WORLD
+
+def _main(ctx, argv):
+    ours, petsc = split_petsc_args(argv, OUR_OPTIONS)
+    args = parser().parse_args(ours)
+    from run import scene as scene_mod
+    sc = scene_mod.load(args.scene, args.overrides)     # all checks before PETSc starts
+    out = Path(args.out) if args.out else Path("results") / Path(args.scene).stem
+    start_petsc("gaugeflow", petsc)
+    from mpi4py import MPI
+    from run.evolve import Run
+    ctx.comm = MPI.COMM_WORLD
+    run = Run(sc, out, ctx.comm, scene_path=args.scene, overwrite=args.overwrite)
     try:
-        sc = scene_mod.load(args.scene, args.overrides)
-        out = Path(args.out) if args.out else Path("results") / Path(args.scene).stem
-        Run(sc, out, comm, scene_path=args.scene).execute()
-        if comm.rank == 0:
-            print(f"gaugeflow: done; results in {out}/")
-        return 0
-    except GaugeflowError as e:
-        if comm.rank == 0:
-            print(f"gaugeflow: error: {e}", file=sys.stderr)
-        return e.exit_code
-    except Exception:
-        traceback.print_exc()
-        if comm.size > 1:
-            comm.Abort(1)
-        return 1
+        run.execute()
+    finally:
+        if run.folder is not None:
+            ctx.out = out
+    if ctx.comm.rank == 0:
+        print(f"gaugeflow: done; results in {out}/")
+    return 0
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return cli.guarded(lambda ctx: _main(ctx, argv))
 
 
 if __name__ == "__main__":
     ensure_system_python("run")
-    sys.exit(main())
+    cli.exit_after(main())

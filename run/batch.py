@@ -1,4 +1,4 @@
-"""python3 -m run.batch SWEEP.toml [--out DIR] [--set key=value ...] [PETSc options]
+"""python3 -m run.batch SWEEP.toml [--out DIR] [--overwrite] [--set key=value ...] [PETSc options]
 
 Runs a sweep: one scene, a table of overrides for every member, and the Cartesian product of
 the values to vary (sweep files live in run/sweeps/):
@@ -16,133 +16,194 @@ the values to vary (sweep files live in run/sweeps/):
     name = "stiff"
     set = { "energy.omega" = 50.0 }
 
-(combined with [vary], every listed member is crossed with every combination). Each member runs in its own folder DIR/<name>/; a
-member that fails (bad input, a stopped run, a crash) is reported and the others go on.
-DIR/batch.csv and DIR/batch.md summarize all members and DIR/energies.png overlays their
-energy curves. Under mpirun every member uses all ranks. --set overrides apply to every
-member, after the sweep's own [set]. Exit code 0 if every member completed, 3 otherwise.
+(combined with [vary], every listed member is crossed with every combination). Every member's
+scene is checked before the first one runs: an unknown key, a bad value or a missing scene is
+one error for the whole batch (exit 2). Each member runs in its own folder DIR/<name>/ (names
+are letters, digits and _ . + = -, so nothing is written outside DIR); a member that fails
+while running (a stopped run, a crash) is reported and the others go on; a signal (Ctrl-C,
+SIGTERM) stops the whole batch: the member in progress is written as stopped, the rest are
+marked "not run". DIR/batch.csv and DIR/batch.md summarize all members and DIR/energies.png
+overlays their energy curves. Under mpirun every member uses all ranks. --set overrides apply
+to every member, after the sweep's own [set]. Exit code 0 if every member completed, 2 for a
+bad sweep, 3 if a member did not complete, 128+n after signal n.
 """
 from __future__ import annotations
 
-import argparse
 import csv
+import io
 import itertools
+import math
 import re
 import sys
-import tomllib
-import traceback
 from pathlib import Path
 
-from run._bootstrap import ensure_system_python, init_petsc, split_petsc_args
+from run._bootstrap import ensure_system_python, split_petsc_args
+from run import cli
+
+MAX_MEMBERS = 10_000
+NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+=-]{0,99}$")
 
 
-def _flatten(d: dict, prefix: str = "") -> dict:
+def _flatten(d: dict, prefix: str = "", depth: int = 0) -> dict:
+    from run.errors import InputError
+    if depth > 3:
+        raise InputError(f"sweep: [{prefix}] is nested too deeply (keys are section.name)")
     out = {}
     for k, v in d.items():
         key = f"{prefix}.{k}" if prefix else k
         if isinstance(v, dict):
-            out.update(_flatten(v, key))
+            out.update(_flatten(v, key, depth + 1))
         else:
             out[key] = v
     return out
 
 
-def _toml_value(v) -> str:
-    """A Python value back to TOML text for scene.apply_override."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    return repr(v)
-
-
 def _slug(key: str, v) -> str:
+    from run.tomltext import toml_value
     name = key.split(".")[-1]
-    if isinstance(v, list):
-        v = "x".join(str(x) for x in v)
-    return re.sub(r"[^A-Za-z0-9_.+=-]", "-", f"{name}={v}")
+    text = "x".join(str(x) for x in v) if isinstance(v, list) else \
+        (toml_value(v) if isinstance(v, bool) else str(v))
+    s = re.sub(r"[^A-Za-z0-9_.+=-]", "-", f"{name}={text}")
+    if len(s) > 60:   # long values (expressions): keep a readable start and a unique tail
+        import hashlib
+        s = s[:48] + "-" + hashlib.sha1(s.encode()).hexdigest()[:8]
+    return s
+
+
+def _table(data, key, path) -> dict:
+    from run.errors import InputError
+    from run.tomltext import show
+    v = data.get(key, {})
+    if not isinstance(v, dict):
+        raise InputError(f"sweep {path}: {key} = {show(v)} must be a table of "
+                         f"\"section.key\" = value entries, e.g. [{key}] \"energy.K\" = 0.1")
+    return v
 
 
 def load_sweep(path: Path):
-    """(scene path, common overrides, [(member name, overrides)])."""
+    """(scene path, common overrides, [(member name, overrides)]); raises InputError."""
+    from run import scene as scene_mod
     from run.errors import InputError
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as e:
-        raise InputError(f"cannot read sweep {str(path)!r}: {e.strerror}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"{path}: malformed TOML: {e}") from None
+    from run.tomltext import show, toml_value
+    path = Path(path)
+    data = scene_mod.parse_toml(scene_mod.read_text(path, "sweep"), path, "sweep")
     unknown = set(data) - {"scene", "set", "vary", "description", "member"}
-    # (the consistent pairs of a gauge x time-derivative product are run like any member)
     if unknown:
-        raise InputError(f"{path}: unknown sweep keys {sorted(unknown)} (allowed: scene, set, "
-                         "vary, description)")
+        raise InputError(f"sweep {path}: unknown keys {sorted(unknown)} (allowed: scene, set, "
+                         "vary, member, description)")
     if not isinstance(data.get("scene"), str):
-        raise InputError(f"{path}: 'scene' must name a scene file (relative to the sweep)")
+        raise InputError(f"sweep {path}: 'scene' must name a scene file (relative to the sweep)")
     scene = (path.parent / data["scene"]).resolve()
-    common = [f"{k}={_toml_value(v)}" for k, v in _flatten(data.get("set", {})).items()]
-    vary = _flatten(data.get("vary", {}))
+    common = [f"{k}={toml_value(v)}" for k, v in _flatten(_table(data, "set", path)).items()]
+    vary = _flatten(_table(data, "vary", path))
     for k, vals in vary.items():
         if not isinstance(vals, list) or not vals:
-            raise InputError(f"{path}: vary.{k} must be a non-empty list of values")
+            raise InputError(f"sweep {path}: vary.{k} = {show(vals)} must be a non-empty list "
+                             "of values")
     keys = list(vary)
     listed = data.get("member", [{}])
     if not isinstance(listed, list) or not all(isinstance(m, dict) for m in listed):
-        raise InputError(f"{path}: [[member]] entries must be tables with name and set")
+        raise InputError(f"sweep {path}: [[member]] entries must be tables with name and set")
+    n = len(listed) * math.prod(len(vary[k]) for k in keys)
+    if n > MAX_MEMBERS:
+        raise InputError(f"sweep {path} has {n} members (at most {MAX_MEMBERS}); split it")
     members, seen = [], set()
     for m in listed:
         extra = set(m) - {"name", "set"}
         if extra:
-            raise InputError(f"{path}: unknown keys {sorted(extra)} in a [[member]] (allowed: "
-                             "name, set)")
-        base = [f"{k}={_toml_value(v)}" for k, v in _flatten(m.get("set", {})).items()]
+            raise InputError(f"sweep {path}: unknown keys {sorted(extra)} in a [[member]] "
+                             "(allowed: name, set)")
+        if "name" in m and not (isinstance(m["name"], str) and NAME.match(m["name"])):
+            raise InputError(f"sweep {path}: member name {show(m['name'])} must be 1-100 "
+                             "letters, digits and _ . + = - (it names the member's folder "
+                             "inside the batch folder)")
+        base = [f"{k}={toml_value(v)}" for k, v in _flatten(_table(m, "set", path)).items()]
         for combo in itertools.product(*(vary[k] for k in keys)):
             parts = ([m["name"]] if "name" in m else []) + [_slug(k, v) for k, v in
                                                             zip(keys, combo)]
             name = "_".join(parts) or "run"
             if name in seen:
-                raise InputError(f"{path}: two members are both named {name!r}")
+                raise InputError(f"sweep {path}: two members are both named {name!r}")
             seen.add(name)
-            members.append((name, base + [f"{k}={_toml_value(v)}" for k, v in zip(keys, combo)]))
+            members.append((name, base + [f"{k}={toml_value(v)}" for k, v in zip(keys, combo)]))
     return scene, common, members
 
 
-def run_members(scene_path, common, members, extra, out: Path, comm, echo=print):
-    """Run every member; returns a list of result dicts (one per member)."""
+def check_members(path, scene_path, common, members, extra) -> list[dict]:
+    """Every member's validated scene, before anything runs; a bad one is a bad sweep."""
     from run import scene as scene_mod
-    from run.errors import GaugeflowError, RunStopped
+    from run.errors import InputError
+    scenes = []
+    for name, overrides in members:
+        try:
+            scenes.append(scene_mod.load(scene_path, common + overrides + extra))
+        except InputError as e:
+            raise InputError(f"sweep {path}, member {name!r}: {e}") from None
+    return scenes
+
+
+def member_dir(out: Path, name: str) -> Path:
+    d = out / name
+    if d.resolve().parent != out.resolve() or not NAME.match(name):
+        from run.errors import InputError
+        raise InputError(f"member name {name!r} would leave the batch folder {out}")
+    return d
+
+
+def run_members(scene_path, scenes, members, out: Path, comm, echo=print):
+    """Run every member; returns a list of result dicts (one per member)."""
+    from run import signals
+    from run.cli import crash_log, Context
+    from run.errors import InputError, RunStopped
     from run.evolve import Run
 
     results = []
-    for i, (name, overrides) in enumerate(members):
+    stop_signal = None
+    for i, ((name, _), sc) in enumerate(zip(members, scenes)):
+        d = member_dir(out, name)
+        res = {"member": name, "status": "", "message": "", "dir": str(d)}
+        if stop_signal is None and signals.requested():
+            stop_signal = signals.requested()
+        if stop_signal is not None:
+            res.update(status="not run", message=f"the batch was stopped by "
+                       f"{signals.name(stop_signal)}")
+            results.append(res)
+            continue
         echo(f"=== batch member {i + 1}/{len(members)}: {name}")
-        res = {"member": name, "status": "", "message": "", "dir": str(out / name)}
         r = None
         try:
-            sc = scene_mod.load(scene_path, common + overrides + extra)
-            r = Run(sc, out / name, comm, echo=echo, scene_path=str(scene_path))
+            r = Run(sc, d, comm, echo=echo, scene_path=str(scene_path), overwrite=True)
             r.execute()
             res["status"] = "completed"
             res["summary"] = r.summary
         except RunStopped as e:
             res.update(status=f"stopped ({e.kind})", message=str(e))
             res["summary"] = getattr(r, "summary", None)
-        except GaugeflowError as e:
+            if e.kind == "signal":
+                stop_signal = signals.requested() or 2
+        except InputError as e:
             res.update(status="failed (input)", message=str(e))
+            res["summary"] = getattr(r, "summary", None)
+        except (signals.Interrupted, KeyboardInterrupt) as e:
+            stop_signal = getattr(e, "signum", 2)
+            res.update(status="stopped (signal)", message=f"stopped by "
+                       f"{signals.name(stop_signal)}")
         except Exception as e:  # keep going: the other members are independent
-            res.update(status="failed (crash)", message=f"{type(e).__name__}: {e}")
-            if comm.rank == 0:
-                traceback.print_exc()
+            if comm.size > 1:
+                raise   # a crash on one rank cannot be survived by the others
+            ctx = Context()
+            ctx.out = d
+            res.update(status="failed (crash)",
+                       message=f"{type(e).__name__}: {e} (traceback in {crash_log(ctx, e)})")
         if res["message"]:
             echo(f"    {name}: {res['status']}: {res['message']}")
         results.append(res)
-    return results
+    return results, stop_signal
 
 
 def write_report(results, out: Path, title: str):
     from run import plots
+    from run.outdir import atomic_text
     from run.output import md_table, read_energy_csv, snapshot_energies
     times = sorted({t for r in results if r.get("summary")
                     for t in snapshot_energies(r["summary"])})
@@ -161,17 +222,18 @@ def write_report(results, out: Path, title: str):
         for t in times:
             row[f"E(t={t:g})"] = snaps.get(t)
         rows.append(row)
-    with open(out / "batch.csv", "w", newline="") as fh:
-        wr = csv.DictWriter(fh, fieldnames=cols)
-        wr.writeheader()
-        wr.writerows(rows)
+    buf = io.StringIO()
+    wr = csv.DictWriter(buf, fieldnames=cols)
+    wr.writeheader()
+    wr.writerows(rows)
+    atomic_text(out / "batch.csv", buf.getvalue())
 
     md = [f"# {title}", "", md_table(rows, cols[:-1], float_fmt=".6g")]
     failed = [row for row in rows if row["message"]]
     if failed:
         md += ["", "Members that did not complete:", ""]
         md += [f"- `{row['member']}`: {row['status']}: {row['message']}" for row in failed]
-    (out / "batch.md").write_text("\n".join(md) + "\n")
+    atomic_text(out / "batch.md", "\n".join(md) + "\n")
     curves = {}
     for r in results:
         p = Path(r["dir"]) / "energy.csv"
@@ -184,38 +246,45 @@ def write_report(results, out: Path, title: str):
     return rows
 
 
-def main(argv=None):
-    argv = sys.argv[1:] if argv is None else argv
+def _main(ctx, argv):
     ours, petsc = split_petsc_args(argv, {"--set", "--out"})
-    ap = argparse.ArgumentParser(prog="python3 -m run.batch", description=__doc__.split("\n\n")[1])
+    ap = cli.ArgumentParser(prog="python3 -m run.batch",
+                            description=__doc__.split("\n\n")[1])
     ap.add_argument("sweep")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--overwrite", action="store_true",
+                    help="replace the files of a previous batch in the output folder")
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     a = ap.parse_args(ours)
-    init_petsc("gaugeflow-batch", petsc)
+    sweep = Path(a.sweep)
+    scene_path, common, members = load_sweep(sweep)
+    scenes = check_members(sweep, scene_path, common, members, a.overrides)
+    out = Path(a.out) if a.out else Path("results") / sweep.stem
+    from run.__main__ import start_petsc
+    start_petsc("gaugeflow-batch", petsc)
     from mpi4py import MPI
-    from run.errors import GaugeflowError
-    comm = MPI.COMM_WORLD
-    echo = print if comm.rank == 0 else (lambda *x, **k: None)
-    try:
-        sweep = Path(a.sweep)
-        scene_path, common, members = load_sweep(sweep)
-        out = Path(a.out) if a.out else Path("results") / sweep.stem
-        if comm.rank == 0:
-            out.mkdir(parents=True, exist_ok=True)
-        comm.barrier()
-        results = run_members(scene_path, common, members, a.overrides, out, comm, echo)
-    except GaugeflowError as e:
-        if comm.rank == 0:
-            print(f"gaugeflow: error: {e}", file=sys.stderr)
-        return e.exit_code
+    from run import outdir, signals
+    ctx.comm = comm = MPI.COMM_WORLD
+    outdir.prepare(out, comm, a.overwrite, outdir.BATCH_FILES, subruns=True)
+    ctx.out = out
+    echo = cli.quiet_print if comm.rank == 0 else (lambda *x, **k: None)
+    results, stop_signal = run_members(scene_path, scenes, members, out, comm, echo)
     if comm.rank == 0:
         write_report(results, out, f"sweep {sweep.stem}")
         n_ok = sum(r["status"] == "completed" for r in results)
-        print(f"gaugeflow: batch done: {n_ok}/{len(results)} completed; see {out}/batch.md")
+        echo(f"gaugeflow: batch done: {n_ok}/{len(results)} completed; see {out}/batch.md")
+    if stop_signal is not None:
+        cli.say(ctx, f"gaugeflow: stopped: the batch was stopped by "
+                f"{signals.name(stop_signal)}; see {out}/batch.md")
+        return signals.exit_code(stop_signal)
     return 0 if all(r["status"] == "completed" for r in results) else 3
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return cli.guarded(lambda ctx: _main(ctx, argv))
 
 
 if __name__ == "__main__":
     ensure_system_python("run.batch")
-    sys.exit(main())
+    cli.exit_after(main())

@@ -3,18 +3,25 @@ paper's fig:experiment, top right) and a table of the energy at the snapshot tim
 displacement ranges and wall times, printed and written to DIR/compare.md."""
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
 from run._bootstrap import ensure_system_python
+from run.outdir import atomic_text
 
 
 def load(run_dir: Path):
+    from run.errors import InputError
     from run.output import read_energy_csv
-    s = json.loads((run_dir / "summary.json").read_text())
-    return s, read_energy_csv(run_dir / "energy.csv")
+    try:
+        s = json.loads((run_dir / "summary.json").read_text())
+        if not isinstance(s, dict) or "scene" not in s:
+            raise ValueError("not a gaugeflow summary")
+        return s, read_energy_csv(run_dir / "energy.csv")
+    except (OSError, ValueError, KeyError) as e:
+        raise InputError(f"{run_dir} is not a finished gaugeflow run folder (summary.json, "
+                         f"energy.csv): {getattr(e, 'strerror', None) or e}") from None
 
 
 def label(s):
@@ -43,24 +50,33 @@ def table(runs) -> str:
     return md_table(rows, head)
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python3 -m run.compare")
+def _main(ctx, argv):
+    from run import cli
+    ap = cli.ArgumentParser(prog="python3 -m run.compare")
     ap.add_argument("runs", nargs="+", help="run output folders")
     ap.add_argument("--out", default=".", help="where energies.png and compare.md go")
     a = ap.parse_args(argv)
-    from run import plots
+    from mpi4py import MPI
+    from run import outdir, plots
     runs = [load(Path(r)) for r in a.runs]
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = outdir.prepare(Path(a.out), MPI.COMM_SELF, overwrite=True, patterns=())
+    ctx.out = out
     plots.energy_plot(out / "energies.png", {label(s): e for s, e in runs},
                       title="energy along the flow")
     md = table(runs)
-    (out / "compare.md").write_text(md + "\n")
-    print(md)
-    print(f"gaugeflow: wrote {out / 'energies.png'} and {out / 'compare.md'}")
+    atomic_text(out / "compare.md", md + "\n")
+    cli.quiet_print(md)
+    cli.quiet_print(f"gaugeflow: wrote {out / 'energies.png'} and {out / 'compare.md'}")
     return 0
+
+
+def main(argv=None):
+    from run import cli
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return cli.guarded(lambda ctx: _main(ctx, argv))
 
 
 if __name__ == "__main__":
     ensure_system_python("run.compare")
-    sys.exit(main())
+    from run import cli
+    cli.exit_after(main())

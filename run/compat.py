@@ -68,12 +68,26 @@ def petsc_vec(f: fem.Function):
     return f.vector if OLD else f.x.petsc_vec
 
 
+def _comm_of(ufl_object):
+    """The communicator of the mesh a form or expression lives on."""
+    try:
+        domains = ufl_object.ufl_domains() if hasattr(ufl_object, "ufl_domains") else \
+            ufl.domain.extract_domains(ufl_object)
+        return domains[0].ufl_cargo().comm
+    except Exception:
+        return MPI.COMM_WORLD
+
+
 def compile_form(a, jit_options: dict | None = None):
-    """``fem.form`` with the keyword names of the installed version."""
-    jit = dict(jit_options or {})
-    if OLD:
-        return fem.form(a, jit_params=jit)
-    return fem.form(a, jit_options=jit)
+    """``fem.form`` with the keyword names of the installed version, compiled into
+    gaugeflow's own JIT cache under its lock (run.jitcache: safe against interruption)."""
+    from . import jitcache
+    jit = jitcache.jit_options()
+    jit.update(jit_options or {})
+    with jitcache.compiling(_comm_of(a)):
+        if OLD:
+            return fem.form(a, jit_params=jit)
+        return fem.form(a, jit_options=jit)
 
 
 def geometry_dofmap(mesh) -> np.ndarray:
@@ -110,7 +124,13 @@ def original_cell_index(mesh) -> np.ndarray:
 
 
 def expression(expr, points: np.ndarray):
-    return fem.Expression(expr, points)
+    """``fem.Expression`` compiled like compile_form (own cache, under its lock)."""
+    from . import jitcache
+    jit = jitcache.jit_options()
+    with jitcache.compiling(_comm_of(expr)):
+        if OLD:
+            return fem.Expression(expr, points, jit_params=jit)
+        return fem.Expression(expr, points, jit_options=jit)
 
 
 def eval_expression(e, mesh, cells: np.ndarray) -> np.ndarray:

@@ -4,7 +4,8 @@ Scenes give initial fields and displacements as text. The text is parsed with Py
 ``ast`` and only a whitelist is accepted: numbers, the names x, y (reference coordinates),
 pi, Lx, Ly (the rectangle's size), + - * / ** and parentheses, and the functions
 sin cos tan exp log sqrt abs tanh of one argument. Evaluation walks the tree with numpy;
-nothing is ever passed to ``eval``.
+nothing is ever passed to ``eval``. An expression has at most MAX_LENGTH characters and
+MAX_DEPTH levels of nesting (checked without recursion before the tree is walked).
 """
 from __future__ import annotations
 
@@ -20,7 +21,8 @@ FUNCTIONS = {
 VARIABLES = ("x", "y")
 CONSTANTS = {"pi": math.pi}
 PARAMETERS = ("Lx", "Ly")
-MAX_LENGTH = 2000
+MAX_LENGTH = 10_000
+MAX_DEPTH = 300   # recursion in _check/_eval stays far below Python's limit of 1000
 
 _BINOPS = {ast.Add: np.add, ast.Sub: np.subtract, ast.Mult: np.multiply,
            ast.Div: np.divide, ast.Pow: np.power}
@@ -35,6 +37,22 @@ def _describe(node) -> str:
     return f"{type(node).__name__.lower()} at column {getattr(node, 'col_offset', 0) + 1}"
 
 
+def _shown(text: str) -> str:
+    return repr(text) if len(text) <= 60 else f"{text[:40]!r}... ({len(text)} characters)"
+
+
+def _depth(tree) -> int:
+    """Nesting depth of an ast, without recursion."""
+    deepest, stack = 0, [(tree, 1)]
+    while stack:
+        node, d = stack.pop()
+        deepest = max(deepest, d)
+        if d > MAX_DEPTH:
+            break
+        stack.extend((c, d + 1) for c in ast.iter_child_nodes(node))
+    return deepest
+
+
 class Expression:
     """A parsed, validated expression; call it with arrays x, y (and Lx, Ly)."""
 
@@ -44,14 +62,19 @@ class Expression:
         if not isinstance(text, str):
             raise ExpressionError(f"expected a string expression, got {type(text).__name__}")
         if len(text) > MAX_LENGTH:
-            raise ExpressionError(f"expression longer than {MAX_LENGTH} characters")
+            raise ExpressionError(f"expression of {len(text)} characters (at most "
+                                  f"{MAX_LENGTH})")
         self.text = text
         try:
             tree = ast.parse(text.strip() or "(", mode="eval")
         except SyntaxError as e:
-            raise ExpressionError(f"cannot parse {text!r}: {e.msg}") from None
+            raise ExpressionError(f"cannot parse {_shown(text)}: {e.msg}") from None
         except (RecursionError, MemoryError, ValueError):
-            raise ExpressionError(f"expression {text[:40]!r}... is nested too deeply") from None
+            raise ExpressionError(f"expression {_shown(text)} is nested too deeply (at most "
+                                  f"{MAX_DEPTH} levels)") from None
+        if _depth(tree) > MAX_DEPTH:
+            raise ExpressionError(f"expression {_shown(text)} is nested too deeply (at most "
+                                  f"{MAX_DEPTH} levels)")
         self.names: set[str] = set()
         self._check(tree.body)
         self.tree = tree.body
@@ -60,35 +83,35 @@ class Expression:
         if isinstance(node, ast.BinOp):
             if type(node.op) not in _BINOPS:
                 raise ExpressionError(f"operator {type(node.op).__name__} is not allowed in "
-                                      f"{self.text!r} (allowed: + - * / **)")
+                                      f"{_shown(self.text)} (allowed: + - * / **)")
             self._check(node.left)
             self._check(node.right)
         elif isinstance(node, ast.UnaryOp):
             if type(node.op) not in _UNOPS:
                 raise ExpressionError(f"operator {type(node.op).__name__} is not allowed in "
-                                      f"{self.text!r}")
+                                      f"{_shown(self.text)}")
             self._check(node.operand)
         elif isinstance(node, ast.Call):
             if not isinstance(node.func, ast.Name) or node.func.id not in FUNCTIONS:
                 name = getattr(node.func, "id", None) or _describe(node.func)
-                raise ExpressionError(f"function {name!r} is not allowed in {self.text!r} "
+                raise ExpressionError(f"function {name!r} is not allowed in {_shown(self.text)} "
                                       f"(allowed: {' '.join(FUNCTIONS)})")
             if node.keywords or len(node.args) != 1:
                 raise ExpressionError(f"{node.func.id}() takes exactly one argument in "
-                                      f"{self.text!r}")
+                                      f"{_shown(self.text)}")
             self._check(node.args[0])
         elif isinstance(node, ast.Name):
             allowed = VARIABLES + tuple(CONSTANTS) + PARAMETERS
             if node.id not in allowed:
-                raise ExpressionError(f"unknown name {node.id!r} in {self.text!r} "
+                raise ExpressionError(f"unknown name {node.id!r} in {_shown(self.text)} "
                                       f"(allowed: {', '.join(allowed)})")
             self.names.add(node.id)
         elif isinstance(node, ast.Constant):
             if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
                 raise ExpressionError(f"only real numbers are allowed as constants in "
-                                      f"{self.text!r}, not {node.value!r}")
+                                      f"{_shown(self.text)}, not {node.value!r}")
         else:
-            raise ExpressionError(f"{_describe(node)} is not allowed in {self.text!r} "
+            raise ExpressionError(f"{_describe(node)} is not allowed in {_shown(self.text)} "
                                   "(numbers, x, y, pi, Lx, Ly, + - * / **, parentheses and "
                                   f"{', '.join(FUNCTIONS)} only)")
 
@@ -111,4 +134,4 @@ class Expression:
         return float(node.value)
 
     def __repr__(self):
-        return f"Expression({self.text!r})"
+        return f"Expression({_shown(self.text)})"

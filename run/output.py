@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import base64
 import csv
+import io
 import json
 import math
 import os
@@ -30,28 +31,37 @@ SUBCELLS = {
 
 
 class EnergyLog:
-    """energy.csv, one row per accepted step; every row is flushed to disk at once."""
+    """energy.csv, one row per accepted step, each written to disk at once (run.outdir's
+    AppendLog: unbuffered, a row cut short by a full disk is removed again). ``rows`` keeps
+    every row in memory, so the file can be written again if the folder disappears."""
 
-    def __init__(self, path: Path, columns: list[str], rank: int):
+    def __init__(self, folder, columns: list[str], name: str = "energy.csv"):
+        from .outdir import AppendLog
         self.columns = columns
         self.rows: list[dict] = []
-        self._fh = None
-        if rank == 0:
-            self._fh = open(path, "w", newline="")
-            self._w = csv.DictWriter(self._fh, fieldnames=columns)
-            self._w.writeheader()
-            self._fh.flush()
+        self.name = name
+        self.file = AppendLog(folder, name)
+        self.file.write(self._line(dict(zip(columns, columns))))
+
+    def _line(self, row: dict) -> str:
+        buf = io.StringIO()
+        csv.DictWriter(buf, fieldnames=self.columns).writerow(
+            {k: _fmt(row.get(k)) for k in self.columns})
+        return buf.getvalue()
 
     def add(self, row: dict):
         self.rows.append(row)
-        if self._fh:
-            self._w.writerow({k: _fmt(row.get(k)) for k in self.columns})
-            self._fh.flush()
+        self.file.write(self._line(row))
+
+    def text(self) -> str:
+        return self._line(dict(zip(self.columns, self.columns))) + "".join(
+            self._line(r) for r in self.rows)
+
+    def check(self):
+        self.file.check()
 
     def close(self):
-        if self._fh:
-            self._fh.close()
-            self._fh = None
+        self.file.close()
 
 
 def _fmt(v):
@@ -102,12 +112,8 @@ def read_energy_csv(path) -> dict[str, np.ndarray]:
     return out
 
 
-def write_json(path: Path, data: dict):
-    tmp = Path(str(path) + ".tmp")
-    with open(tmp, "w") as fh:
-        json.dump(data, fh, indent=2, default=_json_default)
-        fh.write("\n")
-    os.replace(tmp, path)
+def json_text(data: dict) -> str:
+    return json.dumps(data, indent=2, default=_json_default) + "\n"
 
 
 def _json_default(o):
@@ -198,8 +204,8 @@ def _data_array(name, arr, ncomp):
             f'format="binary">{_b64(arr)}</DataArray>\n')
 
 
-def write_vtu(path: Path, points3: np.ndarray, cells: np.ndarray, vtk_type: int,
-              point_data: dict[str, np.ndarray]):
+def vtu_text(points3: np.ndarray, cells: np.ndarray, vtk_type: int,
+             point_data: dict[str, np.ndarray]) -> str:
     """A VTK XML UnstructuredGrid (binary, base64), readable by ParaView and VTK."""
     npts, ncell = len(points3), len(cells)
     nv = cells.shape[1]
@@ -217,17 +223,15 @@ def write_vtu(path: Path, points3: np.ndarray, cells: np.ndarray, vtk_type: int,
     parts.append(_data_array("offsets", offsets, 1))
     parts.append(_data_array("types", np.full(ncell, vtk_type, dtype=np.uint8), 1))
     parts.append("</Cells>\n</Piece>\n</UnstructuredGrid>\n</VTKFile>\n")
-    Path(path).write_text("".join(parts))
+    return "".join(parts)
 
 
-def write_pvd(path: Path, entries: list[tuple[float, str]]):
+def pvd_text(entries: list[tuple[float, str]]) -> str:
     lines = ['<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n<Collection>\n']
     for t, f in entries:
         lines.append(f'<DataSet timestep="{t!r}" part="0" file="{f}"/>\n')
     lines.append("</Collection>\n</VTKFile>\n")
-    tmp = Path(str(path) + ".tmp")
-    tmp.write_text("".join(lines))
-    os.replace(tmp, path)
+    return "".join(lines)
 
 
 def pad3(a: np.ndarray) -> np.ndarray:

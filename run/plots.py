@@ -11,6 +11,19 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+def save(fig, path):
+    """Write a figure: ``path`` is a file name (written atomically) or a callable
+    ``path(fig)`` (e.g. an OutputFolder's recording writer)."""
+    try:
+        if callable(path):
+            path(fig)
+        else:
+            from .outdir import atomic_write
+            atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=130), binary=True)
+    finally:
+        plt.close(fig)
+
+
 COLORS = {"material": "tab:green", "upper": "tab:red", "lower": "tab:blue",
           "jaumann": "tab:orange"}
 
@@ -50,8 +63,7 @@ def energy_plot(path, curves: dict[str, dict], title: str = ""):
     axes[2].set_xlabel("time t")
     axes[2].grid(True, which="both", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    save(fig, path)
 
 
 def _grid_lines(ax, Y, X, size, cells, every: int, reduced: bool):
@@ -123,8 +135,7 @@ def field_plot(path, snapshots: list[dict], size, cells, reduced: bool, title: s
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    save(fig, path)
 
 
 def finite_or_nan(x):

@@ -1,170 +1,28 @@
-"""Scenes: TOML files describing one run, validated against a schema.
+"""Scenes: TOML files describing one run, validated against run.schema.
 
-Every key has a type, a default and a check; an unknown key, a wrong type or a value out of
-range is an ``InputError`` naming the key and what is allowed. ``--set key=value`` overrides
-any key; the value is parsed as TOML and, where that fails, taken as a plain string.
+Every key has a type, a default and a check; an unknown key, a wrong type, a value out of
+range or a request beyond ``[limits]`` is an ``InputError`` naming the key, the value as it
+was typed (abbreviated if long) and what is allowed. ``--set key=value`` overrides any key;
+the value is parsed as TOML and, where that fails, taken as a plain string.
+
+Nothing here needs PETSc or dolfinx: a scene is checked completely before they start.
 """
 from __future__ import annotations
 
 import copy
 import difflib
-import math
+import os
+import stat
 import tomllib
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
 
-from gauges.vector import GAUGES, TIME_DERIVATIVES
 from .errors import InputError
-from .expr import Expression, ExpressionError
-from .schemes import SCHEMES
+from .expr import Expression
+from .schema import (INT64, MAX_PETSC_ENTRIES, MAX_SCENE_BYTES, MAX_STRING, NUM, SCHEMA,
+                     type_name)
+from .tomltext import abbreviate, show
 
-SUPPORTED_DEGREES = (1, 2)
-MIN_CELLS = 3  # a periodic direction needs >= 3 cells for the identification to be a mesh
-
-
-@dataclass(frozen=True)
-class Key:
-    type: Any                      # python type or tuple of types
-    default: Any
-    help: str
-    check: Callable[[Any], str | None] | None = None   # returns an error text or None
-
-
-def _positive(v):
-    return None if v > 0 and math.isfinite(v) else "must be a positive finite number"
-
-
-def _nonneg(v):
-    return None if v >= 0 and math.isfinite(v) else "must be a non-negative finite number"
-
-
-def _one_of(names):
-    def check(v):
-        return None if v in names else f"must be one of: {', '.join(names)}"
-    return check
-
-
-def _pair(kind, check=None):
-    def f(v):
-        if not isinstance(v, list) or len(v) != 2 or not all(
-                isinstance(x, kind) and not isinstance(x, bool) for x in v):
-            return f"must be a list of two {'integers' if kind is int else 'numbers'}"
-        if check:
-            for x in v:
-                msg = check(x)
-                if msg:
-                    return msg
-        return None
-    return f
-
-
-def _expressions(v):
-    if not isinstance(v, list) or len(v) != 2:
-        return "must be a list of two expressions (one per Cartesian component)"
-    for i, e in enumerate(v):
-        try:
-            Expression(e)
-        except ExpressionError as err:
-            return f"component {i + 1}: {err}"
-    return None
-
-
-def _times(v):
-    if not isinstance(v, list) or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                                          for x in v):
-        return "must be a list of numbers"
-    if any(x < 0 or not math.isfinite(x) for x in v):
-        return "snapshot times must be finite and >= 0"
-    return None
-
-
-def _cells_check(v):
-    if v < MIN_CELLS:
-        return (f"must be >= {MIN_CELLS}: the mesh is too coarse for the periodic "
-                "identification of opposite sides")
-    return None
-
-
-def _degree(v):
-    return None if v in SUPPORTED_DEGREES else (
-        f"degree {v} is not supported (supported: {', '.join(map(str, SUPPORTED_DEGREES))})")
-
-
-NUM = (int, float)
-
-SCHEMA: dict[str, dict[str, Key]] = {
-    "surface": {
-        "kind": Key(str, "periodic-rectangle", "reference surface",
-                    _one_of(["periodic-rectangle"])),
-        "size": Key(list, [1.0, 1.0], "[Lx, Ly]", _pair(NUM, _positive)),
-        "cells": Key(list, [25, 100], "[nx, ny] cells (nx only draws pictures in 1D)",
-                     _pair(int, _cells_check)),
-        "symmetry": Key(str, "none", '"y1": y1-invariant, solved on a 1D mesh; "none": 2D',
-                        _one_of(["y1", "none"])),
-        "displacement": Key(list, ["0", "0"], "initial displacement [f1, f2] (expressions)",
-                            _expressions),
-    },
-    "field": {
-        "initial": Key(list, ["1", "0"], "initial field [q1, q2] (expressions)", _expressions),
-    },
-    "energy": {
-        "K": Key(NUM, 0.1, "Frank-Oseen elastic constant", _positive),
-        "omega": Key(NUM, 0.5, "double-well strength", _positive),
-    },
-    "flow": {
-        "gauge": Key(str, "material", "gauge of surface independence", _one_of(list(GAUGES))),
-        "time_derivative": Key(str, "", "time derivative (default: the gauge's, i.e. "
-                               "consistent)", _one_of([""] + list(TIME_DERIVATIVES))),
-        "mobility": Key(NUM, 1.0, "lambda", _positive),
-        "check_well_posed": Key(bool, True, "stop an inconsistent pair whose linearized flow is "
-                                "ill-posed at the current state (see run/stability.py)"),
-    },
-    "time": {
-        "t_end": Key(NUM, 10.0, "final time", _positive),
-        "dt": Key(NUM, 1e-4, "initial (or fixed) step", _positive),
-        "dt_max": Key(NUM, 0.45, "largest step", _positive),
-        "dt_min": Key(NUM, 1e-10, "smallest step before the run is stopped", _positive),
-        "adaptive": Key(bool, True, "error-based step adaptivity (PETSc TSAdapt basic)"),
-        "growth": Key(NUM, 1.0, "without adaptivity: step n+1 = min(growth * step n, dt_max) "
-                      "(1: fixed steps; e.g. 1.05 for a prescribed geometric schedule)",
-                      lambda v: None if 1.0 <= v <= 10.0 else "must be in [1, 10]"),
-        "scheme": Key(str, "euler", "time scheme", _one_of(list(SCHEMES))),
-        "energy_control": Key(bool, True, "consistent pairs: undo and halve a step that "
-                              "raises the energy"),
-        "rtol": Key(NUM, 1e-3, "relative local error tolerance of the adaptivity", _positive),
-        "atol": Key(NUM, 1e-3, "absolute local error tolerance of the adaptivity", _positive),
-    },
-    "discretization": {
-        "degree": Key(int, 1, "Lagrange degree of u, q, mu", _degree),
-        "quadrature_degree": Key(int, 0, "quadrature degree (0: 2*degree + 2)", _nonneg),
-    },
-    "solver": {
-        "reuse_preconditioner": Key(int, 0, "refactor the LU preconditioner of GMRES every n "
-                                    "Newton iterations (and after failures or large step "
-                                    "changes); 1: plain LU every iteration; 0: automatic (1 "
-                                    "in 1D, 5 in 2D)",
-                                    lambda v: None if 0 <= v <= 1000 else "must be in [0, 1000]"),
-    },
-    "output": {
-        "times": Key(list, [0.0, 0.016, 1.0, 10.0], "snapshot times (t_end is always added; "
-                     "times beyond t_end are ignored)", _times),
-        "vtk": Key(bool, True, "write surface and field for ParaView (.pvd/.vtu)"),
-        "plots": Key(bool, True, "write energy.png and field.png"),
-        "progress": Key(NUM, 2.0, "seconds between progress lines (0: every step)", _nonneg),
-        "tangle_tol": Key(NUM, 1e-3, "stop when the oriented area ratio det(dX/dY) falls to "
-                          "this value (1e-3: cells compressed 1000:1; 0: only at an actual "
-                          "fold)", _nonneg),
-    },
-    "petsc": {},  # free-form: options set under the solver's prefix (e.g. snes_rtol = 1e-8)
-}
-
-
-def _type_name(t):
-    if t is NUM:
-        return "a number"
-    return {str: "a string", int: "an integer", bool: "true or false", list: "a list",
-            float: "a number"}.get(t, str(t))
+REQUIRED_SECTIONS = ("surface",)
 
 
 def _suggest(name, options):
@@ -183,22 +41,69 @@ def parse_value(text: str):
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         return text
+    except RecursionError:
+        raise InputError(f"--set value {abbreviate(text, 40)!r} is nested too deeply") from None
 
 
 def apply_override(data: dict, assignment: str):
-    if "=" not in assignment:
-        raise InputError(f"--set {assignment!r}: expected key=value, e.g. flow.gauge=upper")
+    if not isinstance(assignment, str) or "=" not in assignment:
+        raise InputError(f"--set {abbreviate(str(assignment), 60)!r}: expected key=value, "
+                         "e.g. flow.gauge=upper")
     key, text = assignment.split("=", 1)
     key = key.strip()
     parts = key.split(".")
     if len(parts) != 2 or not all(parts):
-        raise InputError(f"--set {key!r}: keys look like section.name, e.g. energy.K "
-                         f"(sections: {', '.join(SCHEMA)})")
+        raise InputError(f"--set {abbreviate(key, 60)!r}: keys look like section.name, e.g. "
+                         f"energy.K (sections: {', '.join(SCHEMA)})")
     sec, name = parts
     data.setdefault(sec, {})
     if not isinstance(data[sec], dict):
         raise InputError(f"--set {key!r}: {sec!r} is not a table in the scene")
     data[sec][name] = parse_value(text.strip())
+
+
+def _too_big(v, depth=0) -> str | None:
+    """Integers beyond 64 bits, strings beyond MAX_STRING, nesting beyond 20 (TOML's own
+    limits, and ours): a text saying what, or None."""
+    if depth > 20:
+        return "is nested too deeply (more than 20 levels)"
+    if isinstance(v, bool):
+        return None
+    if isinstance(v, int) and not -INT64 <= v < INT64:
+        return f"is an integer of {len(str(abs(v)))} digits; scene integers must fit in 64 bits"
+    if isinstance(v, str) and len(v) > MAX_STRING:
+        return f"is a string of {len(v)} characters (at most {MAX_STRING})"
+    if isinstance(v, list):
+        for x in v:
+            msg = _too_big(x, depth + 1)
+            if msg:
+                return msg
+    if isinstance(v, dict):
+        for x in v.values():
+            msg = _too_big(x, depth + 1)
+            if msg:
+                return msg
+    return None
+
+
+def _check_value(sec, k, v):
+    key = SCHEMA[sec][k]
+    msg = _too_big(v)
+    if msg:
+        raise InputError(f"{sec}.{k} = {show(v)} {msg}")
+    if key.type is NUM:
+        ok = isinstance(v, NUM) and not isinstance(v, bool)
+        if ok:
+            v = float(v)
+    else:
+        ok = isinstance(v, key.type) and not (key.type is int and isinstance(v, bool))
+    if not ok:
+        raise InputError(f"{sec}.{k} = {show(v)}: must be {type_name(key.type)} ({key.help})")
+    if key.check:
+        msg = key.check(v)
+        if msg:
+            raise InputError(f"{sec}.{k} = {show(v)}: {msg}")
+    return v
 
 
 def validate(data: dict) -> dict:
@@ -208,36 +113,28 @@ def validate(data: dict) -> dict:
     out = defaults()
     for sec, table in data.items():
         if sec not in SCHEMA:
-            raise InputError(f"unknown scene section [{sec}]{_suggest(sec, SCHEMA)} "
-                             f"(sections: {', '.join(SCHEMA)})")
+            raise InputError(f"unknown scene section [{abbreviate(str(sec), 40)}]"
+                             f"{_suggest(sec, SCHEMA)} (sections: {', '.join(SCHEMA)})")
         if not isinstance(table, dict):
-            raise InputError(f"[{sec}] must be a table")
+            raise InputError(f"[{sec}] must be a table, not {show(table)}")
         if sec == "petsc":
+            if len(table) > MAX_PETSC_ENTRIES:
+                raise InputError(f"[petsc] has {len(table)} entries (at most "
+                                 f"{MAX_PETSC_ENTRIES})")
             for k, v in table.items():
-                if not isinstance(v, (str, int, float, bool)):
-                    raise InputError(f"petsc.{k}: PETSc option values are strings, numbers or "
-                                     "booleans")
+                if not isinstance(v, (str, int, float, bool)) or _too_big(v):
+                    raise InputError(f"petsc.{abbreviate(k, 40)} = {show(v)}: PETSc option "
+                                     "values are strings, numbers or booleans")
             out["petsc"] = dict(table)
             continue
         for k, v in table.items():
             if k not in SCHEMA[sec]:
-                raise InputError(f"unknown key '{sec}.{k}'{_suggest(k, SCHEMA[sec])} "
+                raise InputError(f"unknown key '{sec}.{abbreviate(k, 40)}'"
+                                 f"{_suggest(k, SCHEMA[sec])} "
                                  f"(allowed in [{sec}]: {', '.join(SCHEMA[sec])})")
-            key = SCHEMA[sec][k]
-            if key.type is NUM:
-                ok = isinstance(v, NUM) and not isinstance(v, bool)
-                if ok:
-                    v = float(v)
-            else:
-                ok = isinstance(v, key.type) and not (key.type is int and isinstance(v, bool))
-            if not ok:
-                raise InputError(f"{sec}.{k} = {v!r}: must be {_type_name(key.type)} ({key.help})")
-            if key.check:
-                msg = key.check(v)
-                if msg:
-                    raise InputError(f"{sec}.{k} = {v!r}: {msg}")
-            out[sec][k] = v
+            out[sec][k] = _check_value(sec, k, v)
     _cross_checks(out)
+    _limits(out)
     return out
 
 
@@ -252,33 +149,102 @@ def _cross_checks(s: dict):
     if s["flow"]["time_derivative"] == "":
         s["flow"]["time_derivative"] = s["flow"]["gauge"]
     if s["surface"]["symmetry"] == "y1":
-        for key in ("displacement",):
-            for e in s["surface"][key]:
+        for sec, key in (("surface", "displacement"), ("field", "initial")):
+            for e in s[sec][key]:
                 if "x" in Expression(e).names:
-                    raise InputError(f"surface.{key} = {s['surface'][key]!r}: with "
+                    raise InputError(f"{sec}.{key} = {show(s[sec][key])}: with "
                                      "surface.symmetry = \"y1\" the scene is y1-invariant, so "
                                      "expressions may depend on y only")
-        for e in s["field"]["initial"]:
-            if "x" in Expression(e).names:
-                raise InputError(f"field.initial = {s['field']['initial']!r}: with "
-                                 "surface.symmetry = \"y1\" the scene is y1-invariant, so "
-                                 "expressions may depend on y only")
     # Snapshot times beyond t_end are dropped (so that --set time.t_end=... just works);
     # the final state is always written.
     o = s["output"]
     o["times"] = sorted(set([x for x in o["times"] if x <= t["t_end"]] + [t["t_end"]]))
 
 
-def load(path: str | Path, overrides=()) -> dict:
-    path = Path(path)
+def _limits(s: dict):
+    """What the scene asks for against [limits] (before anything is allocated)."""
+    from .surfaces import SURFACES
+    lim = s["limits"]
+    kind = SURFACES[s["surface"]["kind"]]
+    m = 2   # Cartesian components of u, q, mu on a flat scene
+    unknowns = 3 * m * kind.nodes(s)
+    if unknowns > lim["max_unknowns"]:
+        raise InputError(
+            f"surface.cells = {show(s['surface']['cells'])} with discretization.degree = "
+            f"{s['discretization']['degree']} asks for {unknowns:.3g} unknowns "
+            f"({kind.cells(s):.3g} cells), more than limits.max_unknowns = "
+            f"{lim['max_unknowns']:.3g} (about 2.5 kB of memory per unknown with the direct "
+            "solver); use fewer cells, or raise limits.max_unknowns if the machine can hold it")
+    q = s["discretization"]["quadrature_degree"]
+    if q > lim["max_quadrature_degree"]:
+        raise InputError(
+            f"discretization.quadrature_degree = {q} is above limits.max_quadrature_degree = "
+            f"{lim['max_quadrature_degree']}: compiling the flow forms takes minutes at degree "
+            "20 and grows with the number of quadrature points; raise "
+            "limits.max_quadrature_degree if you really need it")
+    n = len(s["output"]["times"])
+    if n > lim["max_snapshots"]:
+        raise InputError(f"output.times has {n} snapshot times, more than "
+                         f"limits.max_snapshots = {lim['max_snapshots']} (each writes a .vtu "
+                         "file); use fewer, or raise limits.max_snapshots")
+    t = s["time"]
+    if not t["adaptive"] and t["growth"] == 1.0:
+        steps = t["t_end"] / t["dt"]
+        if steps > lim["max_steps"]:
+            raise InputError(f"time.t_end / time.dt = {steps:.3g} fixed steps, more than "
+                             f"limits.max_steps = {lim['max_steps']:.3g}; use a larger "
+                             "time.dt, adaptive steps, or raise limits.max_steps")
+
+
+def read_text(path: Path, what: str = "scene") -> str:
+    """The text of a scene or sweep file: a regular file of at most MAX_SCENE_BYTES, UTF-8."""
     try:
-        text = path.read_text()
+        st = os.stat(path)
     except OSError as e:
-        raise InputError(f"cannot read scene {str(path)!r}: {e.strerror}") from None
+        raise InputError(f"cannot read {what} {str(path)!r}: {e.strerror}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError(f"{what} {str(path)!r} is a folder, not a TOML file")
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{what} {str(path)!r} is not a regular file (a device, pipe or "
+                         "socket); give a TOML file")
+    if st.st_size > MAX_SCENE_BYTES:
+        raise InputError(f"{what} {str(path)!r} has {st.st_size} bytes; {what} files are at "
+                         f"most {MAX_SCENE_BYTES >> 10} kB (the shipped ones have ~2 kB)")
     try:
-        data = tomllib.loads(text)
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_SCENE_BYTES + 1)
+    except OSError as e:
+        raise InputError(f"cannot read {what} {str(path)!r}: {e.strerror}") from None
+    if len(raw) > MAX_SCENE_BYTES:
+        raise InputError(f"{what} {str(path)!r} is larger than {MAX_SCENE_BYTES >> 10} kB")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise InputError(f"{what} {str(path)!r} is not UTF-8 text (byte {e.start}: "
+                         f"{raw[e.start:e.start + 1]!r}); TOML files are UTF-8") from None
+
+
+def parse_toml(text: str, path, what: str = "scene") -> dict:
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"{path}: malformed TOML: {e}") from None
+    except RecursionError:
+        raise InputError(f"{path}: the TOML is nested too deeply") from None
+
+
+def load(path: str | Path, overrides=()) -> dict:
+    """A scene file with --set overrides, validated. The file must name its surface (a
+    [surface] table): an empty or unrelated TOML file is not silently run with defaults."""
+    path = Path(path)
+    data = parse_toml(read_text(path), path)
+    empty = not data
     for a in overrides:
         apply_override(data, a)
+    missing = [s for s in REQUIRED_SECTIONS if s not in data]
+    if missing:
+        what = "is empty" if empty else f"has no [{missing[0]}] table"
+        raise InputError(f"scene {str(path)!r} {what}: a scene must at least say which "
+                         "surface it runs on ([surface] with kind = ...; see "
+                         "run/scenes/flat_twist_1d.toml)")
     return validate(data)

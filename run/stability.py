@@ -73,8 +73,8 @@ class SymbolCheck:
         geo = problem.geo
         if geo.codim != 0 or problem.m != 2:
             raise NotImplementedError("the symbol check is written for flat in-plane scenes")
-        from .solver import _quadrature_points
-        pts = _quadrature_points(problem.mesh, 2)
+        from .problem import quadrature_points
+        pts = quadrature_points(problem.mesh, 2)
         q = problem.flow.blocks.split(problem.y)["q"]
         self._eq = compat.expression(q, pts)
         # rows of X_xi^{-1}: current gradients of the parameters; the resolved ones are the

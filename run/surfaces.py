@@ -14,11 +14,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from mpi4py import MPI
-from dolfinx import fem
 
 from forms.geometry import Chart
-from . import compat
+from gauges.registry import Registry
+
+# dolfinx (and run.compat) are imported where meshes are built, so that the registry (sizes
+# of a scene's mesh, for the input limits) is available before PETSc and dolfinx start.
 
 R_TORUS, r_TORUS = 2.0, 1.0  # embedding radii; any values with R > r work
 
@@ -34,7 +35,7 @@ class ReferenceSurface:
     symmetry: str                      # "y1" (1D reduction) or "none"
     Y0: np.ndarray                     # (ncells_local+ghosts, 2) flat coords of local vertex 0
     JY: np.ndarray                     # (ncells_local+ghosts, 2, tdim) chart Jacobian per cell
-    J_function: fem.Function           # DG0 field holding JY
+    J_function: object                 # DG0 field (dolfinx Function) holding JY
 
     @property
     def tdim(self) -> int:
@@ -49,6 +50,7 @@ class ReferenceSurface:
 
         Shape (ncells_local+ghosts, ndofs_per_cell, 2). For the 1D reduction y1 = 0.
         """
+        from . import compat
         X_ref = compat.interpolation_points(V)[:, : self.tdim]
         return self.Y0[:, None, :] + np.einsum("cij,pj->cpi", self.JY, X_ref)
 
@@ -59,6 +61,8 @@ class ReferenceSurface:
         Returns the largest disagreement between the values that neighbouring cells give a
         shared dof, over all ranks: non-zero means ``fn`` is not periodic.
         """
+        from mpi4py import MPI
+        from . import compat
         V = f.function_space
         bs = V.dofmap.index_map_bs
         pts = self.flat_points(V)
@@ -84,11 +88,13 @@ def _snap(y, L):
     return y
 
 
-def periodic_rectangle(comm: MPI.Comm, size, cells, symmetry: str = "none") -> ReferenceSurface:
+def periodic_rectangle(comm, size, cells, symmetry: str = "none") -> ReferenceSurface:
     """Periodic rectangle [0, Lx) x [0, Ly) with nx x ny cells (squares cut into 2 triangles).
 
     symmetry = "y1": the y^1-invariant reduction, a periodic interval of ny cells along y^2.
     """
+    from dolfinx import fem
+    from . import compat
     Lx, Ly = (float(s) for s in size)
     nx, ny = (int(n) for n in cells)
     if symmetry == "y1":
@@ -148,3 +154,42 @@ def periodic_rectangle(comm: MPI.Comm, size, cells, symmetry: str = "none") -> R
         chart = Chart(J=J, m=2)
     return ReferenceSurface(mesh=mesh, chart=chart, size=(Lx, Ly), cells=(nx, ny),
                             symmetry=symmetry, Y0=Y0, JY=JY, J_function=J)
+
+
+# -- the surface registry: scene's surface.kind -> how to build it and how big it is ----------
+@dataclass(frozen=True)
+class SurfaceKind:
+    """One entry of the surface registry.
+
+    ``build(comm, scene)`` returns the ReferenceSurface; ``nodes(scene)`` the number of
+    Lagrange nodes of degree ``discretization.degree`` and ``cells(scene)`` the number of
+    cells, computed from the scene alone (before anything is allocated, for limits)."""
+
+    name: str
+    description: str
+    build: object
+    nodes: object
+    cells: object
+
+
+def _rect_cells(scene) -> int:
+    s = scene["surface"]
+    nx, ny = s["cells"]
+    return ny if s["symmetry"] == "y1" else 2 * nx * ny
+
+
+def _rect_nodes(scene) -> int:
+    s, k = scene["surface"], scene["discretization"]["degree"]
+    nx, ny = s["cells"]
+    # periodic: P1 has a node per vertex, P2 adds one per edge (1D: per cell; 2D: 3 per square)
+    return k * ny if s["symmetry"] == "y1" else (1 + 3 * (k - 1)) * nx * ny
+
+
+def _rect_build(comm, scene):
+    s = scene["surface"]
+    return periodic_rectangle(comm, s["size"], s["cells"], s["symmetry"])
+
+
+SURFACES = Registry("surface kind")
+SURFACES.register(SurfaceKind("periodic-rectangle", "flat periodic rectangle [0, Lx) x [0, Ly)",
+                              _rect_build, _rect_nodes, _rect_cells))

@@ -14,7 +14,8 @@ from petsc4py import PETSc
 
 from gauges.vector import GAUGES, TIME_DERIVATIVES
 from run import compat
-from run.evolve import Run, build_problem, set_initial_state
+from run.compose import build_problem, set_initial_state
+from run.evolve import Run
 
 from conftest import make_scene
 

@@ -1,5 +1,6 @@
-"""python3 -m run.batch: one folder per member, a failing member is reported and the others
-go on, a summary table and a combined energy plot; the same under mpirun -n 2."""
+"""python3 -m run.batch: one folder per member, a member that fails while running is reported
+and the others go on, a bad sweep is rejected before anything runs, a summary table and a
+combined energy plot; the same under mpirun -n 2."""
 from __future__ import annotations
 
 import csv
@@ -28,7 +29,7 @@ scene = "{scene}"
 name = "ok"
 [[member]]
 name = "bad"
-set = {{ "energy.K" = -1.0 }}
+set = {{ "field.initial" = ["y", "0"] }}
 """
 
 
@@ -42,7 +43,7 @@ def test_sweep_members_are_the_product(tmp_path):
     scene, common, members = load_sweep(write_sweep(tmp_path))
     assert [m[0] for m in members] == ["ok_gauge=material", "ok_gauge=upper",
                                        "bad_gauge=material", "bad_gauge=upper"]
-    assert 'energy.K=-1.0' in members[2][1]
+    assert 'field.initial=["y", "0"]' in members[2][1]
     assert any(c.startswith("surface.cells=") for c in common)
 
 
@@ -52,7 +53,7 @@ def check_outputs(out):
     assert status == {"ok_gauge=material": "completed", "ok_gauge=upper": "completed",
                       "bad_gauge=material": "failed (input)",
                       "bad_gauge=upper": "failed (input)"}
-    assert "energy.K" in (out / "batch.md").read_text()
+    assert "not periodic" in (out / "batch.md").read_text()
     assert (out / "energies.png").stat().st_size > 10_000
     for m in ("ok_gauge=material", "ok_gauge=upper"):
         assert (out / m / "energy.csv").exists() and (out / m / "summary.json").exists()
@@ -86,3 +87,14 @@ def test_batch_under_mpirun_matches_serial(tmp_path):
     for m in ("ok_gauge=material", "ok_gauge=upper"):
         e1, e2 = float(res[1][m]["final_energy"]), float(res[2][m]["final_energy"])
         assert abs(e1 - e2) <= 1e-8 * abs(e1)
+
+
+def test_a_bad_member_rejects_the_whole_sweep_before_anything_runs(tmp_path, capsys):
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(SWEEP.format(scene=ROOT / "run/scenes/flat_twist_1d.toml").replace(
+        '"field.initial" = ["y", "0"]', '"energy.K" = -1.0'))
+    out = tmp_path / "out"
+    assert main([str(sweep), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "member 'bad_gauge=material'" in err and "energy.K = -1.0" in err
+    assert not out.exists()   # nothing ran, nothing was written

@@ -7,26 +7,34 @@ profile:  where the time goes (docs/performance.md)
 """
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
 
-from run._bootstrap import ensure_system_python, init_petsc, split_petsc_args
+from run._bootstrap import ensure_system_python, split_petsc_args
+from run import cli
 
 
-def main(argv=None):
-    argv = sys.argv[1:] if argv is None else argv
+def _main(ctx, argv):
     ours, petsc = split_petsc_args(argv, {"--docs", "--work"})
-    ap = argparse.ArgumentParser(prog="python3 -m run.bench", description=__doc__.split("\n\n")[0])
+    ap = cli.ArgumentParser(prog="python3 -m run.bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("what", choices=["accuracy", "hard", "profile"])
     ap.add_argument("--quick", action="store_true", help="small version")
     ap.add_argument("--docs", default="docs", help="where the results go (default docs/)")
     ap.add_argument("--work", default=None, help="run folders (default results/bench_<what>)")
     a = ap.parse_args(ours)
-    init_petsc("gaugeflow-bench", petsc)
+    from run.__main__ import start_petsc
+    start_petsc("gaugeflow-bench", petsc)
+    from mpi4py import MPI
+    from run import outdir
+    ctx.comm = MPI.COMM_WORLD
     docs = Path(a.docs)
     work = Path(a.work) if a.work else Path("results") / f"bench_{a.what}"
+    # both folders may hold other files: the benchmark replaces only its own run folders in
+    # --work (each with --overwrite) and its own result files in --docs (atomically)
+    outdir.prepare(work, ctx.comm, overwrite=True, patterns=(), what="--work")
+    outdir.prepare(docs, ctx.comm, overwrite=True, patterns=(), what="--docs")
+    ctx.out = work
     t0 = time.perf_counter()
     if a.what == "accuracy":
         from run.bench import accuracy as mod
@@ -35,10 +43,16 @@ def main(argv=None):
     else:
         from run.bench import profile as mod
     mod.main(a.quick, docs, work)
-    print(f"gaugeflow bench {a.what}: done in {time.perf_counter() - t0:.0f} s; see {docs}/")
+    cli.quiet_print(f"gaugeflow bench {a.what}: done in {time.perf_counter() - t0:.0f} s; "
+                    f"see {docs}/")
     return 0
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return cli.guarded(lambda ctx: _main(ctx, argv), prog="gaugeflow bench")
 
 
 if __name__ == "__main__":
     ensure_system_python("run.bench")
-    sys.exit(main())
+    cli.exit_after(main())

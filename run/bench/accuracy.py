@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from run.outdir import atomic_text, atomic_write
 from run.output import md_table
 
 from .common import machine, run, scene
@@ -240,16 +241,17 @@ def write(rows, refs, checks, cfg: Config, docs: Path, quick: bool):
     docs.mkdir(parents=True, exist_ok=True)
     suffix = "_quick" if quick else ""
     refs = refs_meta(refs)
-    with open(docs / f"accuracy{suffix}.csv", "w", newline="") as fh:
+    def csv_rows(fh):
         w = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore")
         w.writeheader()
         for r in rows:
             w.writerow({k: (f"{v:.6e}" if isinstance(v, float) else v) for k, v in r.items()})
-    (docs / f"accuracy{suffix}.json").write_text(json.dumps(
+    atomic_write(docs / f"accuracy{suffix}.csv", csv_rows)
+    atomic_text(docs / f"accuracy{suffix}.json", json.dumps(
         {"checks": checks, "refs": refs, "rows": rows, "config": cfg.__dict__}, indent=1,
         default=str))
     plot(rows, docs / f"accuracy{suffix}.png", cfg)
-    (docs / f"accuracy{suffix}.md").write_text(report(rows, refs, checks, cfg, quick))
+    atomic_text(docs / f"accuracy{suffix}.md", report(rows, refs, checks, cfg, quick))
 
 
 def rewrite(docs: Path, quick: bool):
@@ -258,7 +260,7 @@ def rewrite(docs: Path, quick: bool):
     d = json.loads((docs / f"accuracy{sfx}.json").read_text())
     cfg = QUICK if quick else FULL
     plot(d["rows"], docs / f"accuracy{sfx}.png", cfg)
-    (docs / f"accuracy{sfx}.md").write_text(report(d["rows"], d["refs"], d["checks"], cfg,
+    atomic_text(docs / f"accuracy{sfx}.md", report(d["rows"], d["refs"], d["checks"], cfg,
                                                    quick))
 
 
@@ -297,8 +299,7 @@ def plot(rows, path, cfg: Config):
             if j == 0:
                 ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    plots.save(fig, path)
 
 
 def report(rows, refs, checks, cfg: Config, quick: bool) -> str:

@@ -25,7 +25,7 @@ def scene(name: str, overrides=()) -> dict:
 def run(sc: dict, out: Path, on_snapshot=None, comm=MPI.COMM_WORLD):
     """Run a scene quietly; returns the Run (``.stop`` is set if it stopped early)."""
     from run.evolve import Run
-    r = Run(sc, out, comm, echo=lambda *a, **k: None)
+    r = Run(sc, out, comm, echo=lambda *a, **k: None, overwrite=True)
     r.on_snapshot = on_snapshot
     t0 = time.perf_counter()
     try:

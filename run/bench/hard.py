@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from gauges.vector import GAUGES, TIME_DERIVATIVES
+from run.outdir import atomic_text, atomic_write
 from run.output import md_table, read_energy_csv
 
 from .common import machine, run, scene
@@ -83,7 +84,7 @@ def analyse(r) -> dict:
 
 def pair_evidence(g, td, work: Path, spectra_ny, stop_ny, echo):
     """Symbol at t = 0 (1D and 2D), spectral abscissa under refinement, stop times."""
-    from run.evolve import build_problem, set_initial_state
+    from run.compose import build_problem, set_initial_state
     from run.stability import SymbolCheck, local_growth_order, spectral_abscissa
     out = {}
     for dim in ("1D", "2D"):
@@ -172,10 +173,11 @@ COLUMNS = ["case", "outcome", "worst_rate_mismatch", "energy_balance_error",
 def write(rows, evidence, docs: Path, quick: bool, spectra_ny, stop_ny):
     docs.mkdir(parents=True, exist_ok=True)
     sfx = "_quick" if quick else ""
-    with open(docs / f"hard_cases{sfx}.csv", "w", newline="") as fh:
+    def csv_rows(fh):
         w = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
+    atomic_write(docs / f"hard_cases{sfx}.csv", csv_rows)
     fmt = {"worst_rate_mismatch": lambda v: f"{v:.2e}", "energy_balance_error":
            lambda v: f"{v:.1e}", "median_local_mismatch":
            lambda v: f"{v:.2e}", "t_reached": lambda v: f"{v:.4g}", "E_final":
@@ -255,4 +257,4 @@ def write(rows, evidence, docs: Path, quick: bool, spectra_ny, stop_ny):
           "", "The energy rises only in the pairs marked unstable or ill-posed; the four "
           "inconsistent pairs that complete dissipate monotonically (column monotone; the CSV "
           "column energy_rise lists any step where E rises).", ""]
-    (docs / f"hard_cases{sfx}.md").write_text("\n".join(L) + "\n")
+    atomic_text(docs / f"hard_cases{sfx}.md", "\n".join(L) + "\n")

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from run.outdir import atomic_text
 from run.output import md_table
 
 from .common import machine
@@ -100,7 +101,7 @@ def growth(rows, solver, ranks):
 def write(rows, whole, compile_cold, docs: Path, quick: bool, steps: int, dt: float):
     docs.mkdir(parents=True, exist_ok=True)
     sfx = "_quick" if quick else ""
-    (docs / f"performance{sfx}.json").write_text(json.dumps(
+    atomic_text(docs / f"performance{sfx}.json", json.dumps(
         {"rows": rows, "whole": whole, "compile_cold_s": compile_cold}, indent=1))
     fmt = {k: (lambda v: f"{v:.3f}") for k in ("per_step_s", "assembly_s", "linear_solve_s",
                                                  "other_s", "compile_s")}
@@ -169,7 +170,7 @@ def write(rows, whole, compile_cold, docs: Path, quick: bool, steps: int, dt: fl
           md_table(wt, ["solver", "status", "steps", "newton", "krylov", "time stepping [s]",
                         "E(t=10)"]), ""]
     L += ["## The default", "", decision(rows, whole), ""]
-    (docs / f"performance{sfx}.md").write_text("\n".join(L) + "\n")
+    atomic_text(docs / f"performance{sfx}.md", "\n".join(L) + "\n")
 
 
 def decision(rows, whole) -> str:

@@ -46,7 +46,7 @@ def main(argv=None):
     s = r.summary
     c = s.get("counters", {})
     stepping = s["wall_time_s"].get("time_stepping", float("nan"))
-    asm = p.timings["assemble_F"] + p.timings["assemble_J"]
+    asm = r.stepper.timings["assemble_F"] + r.stepper.timings["assemble_J"]
     # the slowest rank sets the pace
     stepping, asm, tsstep, factor = (comm.allreduce(v, op=MPI.MAX)
                                      for v in (stepping, asm, tsstep, factor))

@@ -1,0 +1,86 @@
+"""Form compilation that an interruption cannot break.
+
+FFCx's JIT cache marks a module as "being compiled" by creating ``<module>.c`` and as ready
+by writing ``<module>.c.cached`` after the C compiler has finished. A process killed in
+between (Ctrl-C, SIGTERM, SIGKILL, a full disk) leaves the ``.c`` file alone, and every later
+process that needs the same forms waits for the ready file until it gives up with
+``TimeoutError`` -- forever, until someone deletes the file by hand.
+
+gaugeflow therefore compiles into its own cache directory (``$GAUGEFLOW_JIT_CACHE``, default
+``$XDG_CACHE_HOME/gaugeflow/jit-<dolfinx>-<ffcx>``, i.e. ``~/.cache/gaugeflow/...``) and only
+while holding an exclusive ``flock`` on ``<cache>/.lock``. The kernel releases that lock when
+the holder exits in any way, SIGKILL included. Whoever holds the lock is the only process
+compiling into the cache, so an entry without its ready file is stale by construction: it is
+removed (``<module>.*``) before compiling. Under MPI, rank 0 of the form's communicator takes
+the lock and compiles (dolfinx compiles on rank 0 first and the other ranks then load from the
+cache), so two concurrent jobs never compile into the same cache at once.
+"""
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+from pathlib import Path
+
+READY = ".c.cached"
+
+
+def cache_dir() -> Path:
+    env = os.environ.get("GAUGEFLOW_JIT_CACHE")
+    if env:
+        return Path(env).expanduser()
+    import dolfinx
+    try:
+        import ffcx
+        ffcx_version = ffcx.__version__
+    except Exception:  # pragma: no cover
+        ffcx_version = "unknown"
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "gaugeflow" / f"jit-dolfinx{dolfinx.__version__}-ffcx{ffcx_version}"
+
+
+def jit_options() -> dict:
+    """dolfinx JIT options: our cache, and a generous wait for the rare legitimate case of
+    another process's module being loaded while we look."""
+    return {"cache_dir": str(cache_dir()), "timeout": 60}
+
+
+def stale_entries(directory: Path) -> list[Path]:
+    """Files of modules whose compilation never finished (``X.c`` without ``X.c.cached``)."""
+    if not directory.is_dir():
+        return []
+    out = []
+    for c in directory.glob("*.c"):
+        module = c.name[:-2]
+        if not (directory / (module + READY)).exists():
+            out += [f for f in directory.glob(module + ".*") if f.is_file()]
+    return out
+
+
+@contextlib.contextmanager
+def compiling(comm=None):
+    """Hold the cache lock (on rank 0 of ``comm``) and clear stale entries first."""
+    if comm is not None and comm.rank != 0:
+        yield
+        return
+    d = cache_dir()
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        fd = os.open(d / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as e:
+        from .errors import InputError
+        raise InputError(f"cannot use the form cache {d}: {e.strerror or e}; set "
+                         "GAUGEFLOW_JIT_CACHE to a writable folder") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        for f in stale_entries(d):
+            try:
+                f.unlink()
+            except OSError:
+                pass
+        yield
+    finally:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        finally:
+            os.close(fd)

@@ -1,0 +1,199 @@
+"""The keys a scene may have: type, default, meaning and check of each (README, "Scenes").
+
+Every check returns an error text or None; run.scene turns it into one line naming the key.
+The ``[limits]`` table bounds what an input may ask for; the bounds are checked before a mesh
+is allocated or a form compiled, and a scene may raise them explicitly for a huge run.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from gauges.vector import GAUGES, TIME_DERIVATIVES
+from .expr import Expression, ExpressionError
+from .schemes import SCHEMES
+
+SUPPORTED_DEGREES = (1, 2)
+MIN_CELLS = 3  # a periodic direction needs >= 3 cells for the identification to be a mesh
+NUM = (int, float)
+INT64 = 2 ** 63
+
+# Bounds that hold whatever a scene says (the scene cannot raise them: they protect the
+# reading of the scene itself).
+MAX_SCENE_BYTES = 1 << 20          # scene and sweep files (the shipped ones are ~2 kB)
+MAX_PETSC_ENTRIES = 1000
+MAX_STRING = 10_000                # any string value (expressions have their own bound)
+
+
+@dataclass(frozen=True)
+class Key:
+    type: Any                      # python type or tuple of types
+    default: Any
+    help: str
+    check: Callable[[Any], str | None] | None = None   # returns an error text or None
+
+
+def _positive(v):
+    return None if v > 0 and math.isfinite(v) else "must be a positive finite number"
+
+
+def _nonneg(v):
+    return None if v >= 0 and math.isfinite(v) else "must be a non-negative finite number"
+
+
+def _between(lo, hi, what="must be"):
+    def check(v):
+        return None if lo <= v <= hi else f"{what} in [{lo:g}, {hi:g}]"
+    return check
+
+
+def _one_of(names):
+    def check(v):
+        return None if v in names else f"must be one of: {', '.join(names)}"
+    return check
+
+
+def _pair(kind, check=None):
+    def f(v):
+        if not isinstance(v, list) or len(v) != 2 or not all(
+                isinstance(x, kind) and not isinstance(x, bool) for x in v):
+            return f"must be a list of two {'integers' if kind is int else 'numbers'}"
+        if check:
+            for x in v:
+                msg = check(x)
+                if msg:
+                    return msg
+        return None
+    return f
+
+
+def _expressions(v):
+    if not isinstance(v, list) or len(v) != 2:
+        return "must be a list of two expressions (one per Cartesian component)"
+    for i, e in enumerate(v):
+        try:
+            Expression(e)
+        except ExpressionError as err:
+            return f"component {i + 1}: {err}"
+    return None
+
+
+def _times(v):
+    if not isinstance(v, list) or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                          for x in v):
+        return "must be a list of numbers"
+    if any(x < 0 or not math.isfinite(x) for x in v):
+        return "snapshot times must be finite and >= 0"
+    return None
+
+
+def _cells_check(v):
+    if v < MIN_CELLS:
+        return (f"must be >= {MIN_CELLS}: the mesh is too coarse for the periodic "
+                "identification of opposite sides")
+    return None
+
+
+def _size_check(v):
+    if not (math.isfinite(v) and 1e-6 <= v <= 1e6):
+        return "sizes must be in [1e-06, 1e+06] (rescale the problem: K, omega and t scale)"
+    return None
+
+
+def _degree(v):
+    return None if v in SUPPORTED_DEGREES else (
+        f"degree {v} is not supported (supported: {', '.join(map(str, SUPPORTED_DEGREES))})")
+
+
+def _count(lo, hi):
+    def check(v):
+        return None if lo <= v <= hi else f"must be an integer in [{lo}, {hi}]"
+    return check
+
+
+SCHEMA: dict[str, dict[str, Key]] = {
+    "surface": {
+        "kind": Key(str, "periodic-rectangle", "reference surface",
+                    _one_of(["periodic-rectangle"])),
+        "size": Key(list, [1.0, 1.0], "[Lx, Ly]", _pair(NUM, _size_check)),
+        "cells": Key(list, [25, 100], "[nx, ny] cells (nx only draws pictures in 1D)",
+                     _pair(int, _cells_check)),
+        "symmetry": Key(str, "none", '"y1": y1-invariant, solved on a 1D mesh; "none": 2D',
+                        _one_of(["y1", "none"])),
+        "displacement": Key(list, ["0", "0"], "initial displacement [f1, f2] (expressions)",
+                            _expressions),
+    },
+    "field": {
+        "initial": Key(list, ["1", "0"], "initial field [q1, q2] (expressions)", _expressions),
+    },
+    "energy": {
+        "K": Key(NUM, 0.1, "Frank-Oseen elastic constant", _positive),
+        "omega": Key(NUM, 0.5, "double-well strength", _positive),
+    },
+    "flow": {
+        "gauge": Key(str, "material", "gauge of surface independence", _one_of(list(GAUGES))),
+        "time_derivative": Key(str, "", "time derivative (default: the gauge's, i.e. "
+                               "consistent)", _one_of([""] + list(TIME_DERIVATIVES))),
+        "mobility": Key(NUM, 1.0, "lambda", _positive),
+        "check_well_posed": Key(bool, True, "stop an inconsistent pair whose linearized flow is "
+                                "ill-posed at the current state (see run/stability.py)"),
+    },
+    "time": {
+        "t_end": Key(NUM, 10.0, "final time", _positive),
+        "dt": Key(NUM, 1e-4, "initial (or fixed) step", _positive),
+        "dt_max": Key(NUM, 0.45, "largest step", _positive),
+        "dt_min": Key(NUM, 1e-10, "smallest step before the run is stopped", _positive),
+        "adaptive": Key(bool, True, "error-based step adaptivity (PETSc TSAdapt basic)"),
+        "growth": Key(NUM, 1.0, "without adaptivity: step n+1 = min(growth * step n, dt_max) "
+                      "(1: fixed steps; e.g. 1.05 for a prescribed geometric schedule)",
+                      _between(1.0, 10.0)),
+        "scheme": Key(str, "euler", "time scheme", _one_of(list(SCHEMES))),
+        "energy_control": Key(bool, True, "consistent pairs: undo and halve a step that "
+                              "raises the energy"),
+        "rtol": Key(NUM, 1e-3, "relative local error tolerance of the adaptivity", _positive),
+        "atol": Key(NUM, 1e-3, "absolute local error tolerance of the adaptivity", _positive),
+    },
+    "discretization": {
+        "degree": Key(int, 1, "Lagrange degree of u, q, mu", _degree),
+        "quadrature_degree": Key(int, 0, "quadrature degree (0: 2*degree + 2)", _nonneg),
+    },
+    "solver": {
+        "reuse_preconditioner": Key(int, 0, "refactor the LU preconditioner of GMRES every n "
+                                    "Newton iterations (and after failures or large step "
+                                    "changes); 1: plain LU every iteration; 0: automatic (1 "
+                                    "in 1D, 5 in 2D)", _count(0, 1000)),
+    },
+    "output": {
+        "times": Key(list, [0.0, 0.016, 1.0, 10.0], "snapshot times (t_end is always added; "
+                     "times beyond t_end are ignored)", _times),
+        "vtk": Key(bool, True, "write surface and field for ParaView (.pvd/.vtu)"),
+        "plots": Key(bool, True, "write energy.png and field.png"),
+        "progress": Key(NUM, 2.0, "seconds between progress lines (0: every step)", _nonneg),
+        "tangle_tol": Key(NUM, 1e-3, "stop when the oriented area ratio det(dX/dY) falls to "
+                          "this value (1e-3: cells compressed 1000:1; 0: only at an actual "
+                          "fold)", _nonneg),
+    },
+    "limits": {
+        # 3 million unknowns: a direct factorization of the flat 2D problem takes about
+        # 2.5 kB per unknown (docs/performance.md), i.e. ~8 GB of the 24 GB machines we test
+        # on; much more does not fit, and the time per step grows faster than linearly.
+        "max_unknowns": Key(int, 3_000_000, "largest number of unknowns (all blocks, all "
+                            "components) a scene may ask for", _count(1, 10 ** 12)),
+        # compilation time of the flow forms grows with the number of quadrature points
+        # (~degree^2 on triangles): degree 20 already takes minutes (README, "Input limits")
+        "max_quadrature_degree": Key(int, 20, "largest discretization.quadrature_degree",
+                                     _count(1, 200)),
+        "max_snapshots": Key(int, 1000, "most snapshot times in output.times",
+                             _count(1, 10 ** 7)),
+        "max_steps": Key(int, 10_000_000, "most time steps of one run", _count(1, 10 ** 12)),
+    },
+    "petsc": {},  # free-form: options set under the solver's prefix (e.g. snes_rtol = 1e-8)
+}
+
+
+def type_name(t):
+    if t is NUM:
+        return "a number"
+    return {str: "a string", int: "an integer", bool: "true or false", list: "a list",
+            float: "a number"}.get(t, str(t))

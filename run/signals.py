@@ -1,0 +1,140 @@
+"""Signals stop a run cleanly: SIGINT (Ctrl-C), SIGTERM (schedulers, ``kill``, and what
+``mpirun`` forwards to every rank when it is interrupted), SIGHUP (a closed terminal).
+
+The entry points call ``install()``. What a signal does depends on the phase of the run:
+
+* ``setup`` (parsing, mesh, form compilation): there is nothing to keep yet, so the handler
+  raises ``Interrupted`` at once and the run ends with summary.json saying ``stopped``.
+* ``stepping``: the handler only records the signal and calls the registered callbacks (rank 0
+  writes summary.json as ``stopped`` at once, because ``mpirun`` sends SIGKILL about a second
+  after SIGTERM). The stepper then fails the nonlinear solve in progress on every rank alike,
+  the time loop stops at the next step boundary (all ranks together), and the last good state,
+  the plots and the final summary are written.
+* ``final`` (the final writes): a further signal skips the optional write in progress (a
+  picture, the last-state .vtu) by raising ``SkipOutput`` inside ``optional()``; writes are
+  atomic, so nothing half-written is left, and summary.json is always written.
+
+A run stopped by a signal exits with 128 + the signal number (130 for SIGINT, 143 for
+SIGTERM, 129 for SIGHUP), the shell convention that batch scripts and schedulers use to tell
+"killed" from "failed" (exit 3 is kept for runs the numerics stopped).
+"""
+from __future__ import annotations
+
+import contextlib
+import signal
+
+HANDLED = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class Interrupted(BaseException):
+    """A signal arrived while there was nothing to finish (set-up). BaseException, so that no
+    ``except Exception`` on the way swallows it."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+class SkipOutput(BaseException):
+    """A further signal during an optional final write: skip that write."""
+
+
+class _State:
+    def __init__(self):
+        self.installed = False
+        self.mode = "setup"
+        self.first: int | None = None     # the first signal received
+        self.count = 0
+        self.in_optional = 0
+        self.callbacks: list = []
+        self.previous = {}
+
+
+_S = _State()
+
+
+def _handler(signum, frame):
+    _S.count += 1
+    if _S.first is None:
+        _S.first = signum
+    if _S.mode == "setup":
+        raise Interrupted(signum)
+    if _S.mode == "stepping":
+        for cb in list(_S.callbacks):
+            try:
+                cb(signum)
+            except Exception:   # a callback must never turn a clean stop into a crash
+                pass
+        return
+    # final writes
+    if _S.in_optional:
+        raise SkipOutput()
+
+
+def install():
+    """Install the handlers (entry points only; the main thread)."""
+    if _S.installed:
+        return
+    for s in HANDLED:
+        _S.previous[s] = signal.getsignal(s)
+        signal.signal(s, _handler)
+    _S.installed = True
+
+
+def uninstall():
+    for s, h in _S.previous.items():
+        signal.signal(s, h)
+    _S.previous.clear()
+    _S.installed = False
+    reset()
+
+
+def reset():
+    _S.mode, _S.first, _S.count, _S.in_optional = "setup", None, 0, 0
+    _S.callbacks.clear()
+
+
+def installed() -> bool:
+    return _S.installed
+
+
+def requested() -> int | None:
+    """The first signal received (None if none)."""
+    return _S.first
+
+
+def count() -> int:
+    return _S.count
+
+
+def set_mode(mode: str):
+    assert mode in ("setup", "stepping", "final")
+    _S.mode = mode
+
+
+def on_signal(callback):
+    """Call ``callback(signum)`` from the handler while stepping (no MPI in there!)."""
+    _S.callbacks.append(callback)
+
+
+def remove_callback(callback):
+    if callback in _S.callbacks:
+        _S.callbacks.remove(callback)
+
+
+@contextlib.contextmanager
+def optional():
+    """An optional final write: a signal during it skips it (``SkipOutput``)."""
+    _S.in_optional += 1
+    try:
+        yield
+    finally:
+        _S.in_optional -= 1
+
+
+def name(signum: int) -> str:
+    return signal.Signals(signum).name
+
+
+def exit_code(signum: int) -> int:
+    return 128 + int(signum)

@@ -1,0 +1,202 @@
+"""The coupled evolution of surface and field, driven by PETSc TS.
+
+Why TS, stepped one step at a time from Python: the flow is a DAE F(t, y, ydot) = 0
+(forms.flow), which is exactly TS's implicit form, so implicit Euler (the paper's scheme),
+BDF2 and error-based step adaptivity come from PETSc and are chosen with options
+(``-gf_ts_type``, ``-gf_ts_adapt_type``, ...). PETSc retries a step whose Newton solve fails
+with a smaller step. We call ``TSStep`` ourselves (not ``TSSolve``) to land exactly on
+snapshot times and to check every accepted step (energy law, orientation, finiteness) before
+going on.
+
+A Newton iterate that folds the surface (negative oriented area) is turned into a failed
+nonlinear solve (NaN residual), so PETSc retries with a smaller step instead of converging to
+a folded surface: sqrt(det g) cannot see the fold by itself. A stop request (a signal, see
+run.signals) is turned into failed solves the same way, so that every rank leaves the step
+at the same point and the run can stop cleanly between steps.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from petsc4py import PETSc
+import dolfinx.fem.petsc as fem_petsc
+
+from . import compat, petsc_options, signals
+from .errors import InputError, RunStopped
+
+
+class TimeStepper:
+    """PETSc TS on the residual and Jacobian of a GradientFlow."""
+
+    def __init__(self, problem, scheme, dt: float, adaptive: bool, rtol: float, atol: float,
+                 dt_min: float, dt_max: float):
+        self.p = p = problem
+        self.prefix = p.prefix
+        self.reuse = p.reuse
+        self._since, self._failures_seen, self._built_shift = 0, 0, None
+        self.preconditioner_builds = 0
+        self.tangled_iterates = 0
+        self.timings = {"assemble_F": 0.0, "assemble_J": 0.0}
+        self._Fvec = fem_petsc.create_vector(p._F)
+        self._Jmat = fem_petsc.create_matrix(p._J)
+        self._good = None
+
+        ts = PETSc.TS().create(p.comm)
+        ts.setOptionsPrefix(self.prefix)
+        defaults = dict(petsc_options.DEFAULT_PETSC)
+        solver = petsc_options.lu_solver_type()
+        if self.reuse == 1:
+            defaults["ksp_type"] = "preonly"
+        chosen_pc = petsc_options.command_line_options().get(
+            self.prefix + "pc_type", p.petsc_options.get("pc_type", "lu"))
+        if solver and chosen_pc in ("lu", "cholesky"):
+            defaults["pc_factor_mat_solver_type"] = solver
+        defaults.update(scheme.options)
+        defaults["ts_adapt_type"] = "basic" if adaptive else "none"
+        defaults["ts_adapt_dt_min"] = dt_min
+        defaults["ts_adapt_dt_max"] = dt_max
+        names = petsc_options.set_defaults(self.prefix, defaults)
+        # the scene's [petsc] table (wins over our defaults) stays in the database until the
+        # first step, so that unused_options() can tell which of its entries nothing read
+        self._scene_names = petsc_options.set_defaults(self.prefix, p.petsc_options)
+        names = [n for n in names if n not in self._scene_names]
+        ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
+        ts.setEquationType(PETSc.TS.EquationType.IMPLICIT)
+        ts.setIFunction(self._ifunction, self._Fvec)
+        if self.reuse > 1:
+            self._Pmat = fem_petsc.create_matrix(p._J)   # same sparsity, own values
+            ts.setIJacobian(self._ijacobian, self._Jmat, self._Pmat)
+        else:
+            ts.setIJacobian(self._ijacobian, self._Jmat, self._Jmat)
+        ts.setTime(0.0)
+        ts.setTimeStep(dt)
+        ts.setMaxTime(1e300)
+        ts.setMaxSteps(10**9)
+        ts.setTolerances(rtol=rtol, atol=atol)
+        self.x = compat.petsc_vec(p.y).copy()
+        ts.setSolution(self.x)
+        try:
+            ts.setFromOptions()
+            ts.setUp()
+        except PETSc.Error as e:
+            self.release_options()
+            given = {k: v for k, v in petsc_options.command_line_options().items()
+                     if k.startswith(self.prefix)}
+            given.update({self.prefix + k: v for k, v in p.petsc_options.items()})
+            raise InputError(
+                f"PETSc rejects the solver options ({petsc_options.blame(e, given)}): "
+                f"{petsc_options.error_message(e)}; check the -{self.prefix}... options or the "
+                "scene's [petsc] table") from None
+        finally:
+            petsc_options.clear(names)
+        self.ts = ts
+
+    def unused_options(self) -> list[str]:
+        """The user's options under our prefix (command line and [petsc] table) that no
+        solver object has read (call after the first step: some are read only by the first
+        factorization); the [petsc] entries are removed from the database afterwards."""
+        left = petsc_options.unused_prefixed(self.prefix)
+        self.release_options()
+        return left
+
+    def release_options(self):
+        petsc_options.clear(self._scene_names)
+        self._scene_names = []
+
+    # -- callbacks ----------------------------------------------------------------------------
+    def _load(self, x, xdot=None):
+        p = self.p
+        x.copy(compat.petsc_vec(p.y))
+        p.y.x.scatter_forward()
+        if xdot is not None:
+            xdot.copy(compat.petsc_vec(p.ydot))
+            p.ydot.x.scatter_forward()
+
+    def _ifunction(self, ts, t, x, xdot, F):
+        if signals.requested() is not None:
+            # a stop was requested: fail this nonlinear solve (on every rank alike, through
+            # the global residual norm) so that the step ends quickly and the run stops
+            F.set(np.nan)
+            return
+        t0 = time.perf_counter()
+        self._load(x, xdot)
+        if self.p.orientation_min()[0] <= 0.0:
+            # Folded iterate: fail this nonlinear solve so TS retries with a smaller step.
+            self.tangled_iterates += 1
+            F.set(np.nan)
+            return
+        with F.localForm() as f:
+            f.set(0.0)
+        fem_petsc.assemble_vector(F, self.p._F)
+        F.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        self.timings["assemble_F"] += time.perf_counter() - t0
+
+    def _ijacobian(self, ts, t, x, xdot, shift, J, P):
+        t0 = time.perf_counter()
+        self._load(x, xdot)
+        self.p.shift.value = shift
+        J.zeroEntries()
+        fem_petsc.assemble_matrix(J, self.p._J)
+        J.assemble()
+        if P != J and self._refresh_preconditioner(ts, shift):
+            # re-assembling bumps P's state, so PETSc refactors it; otherwise the factorization
+            # of the old P is reused as the preconditioner of GMRES on the exact Jacobian J
+            P.zeroEntries()
+            fem_petsc.assemble_matrix(P, self.p._J)
+            P.assemble()
+        self.timings["assemble_J"] += time.perf_counter() - t0
+        return True
+
+    def _refresh_preconditioner(self, ts, shift) -> bool:
+        """Rebuild the reused preconditioner every ``reuse`` Jacobians, after a failed nonlinear
+        solve (a stale factorization that made GMRES fail would make the retries fail too),
+        and when the shift 1/dt changed by more than a factor 2 since it was built."""
+        failures = ts.getSNESFailures()
+        self._since += 1
+        stale = (self._since >= self.reuse or failures != self._failures_seen
+                 or self._built_shift is None
+                 or not 0.5 <= shift / self._built_shift <= 2.0)
+        if stale:
+            self._since = 0
+            self._failures_seen = failures
+            self._built_shift = shift
+            self.preconditioner_builds += 1
+        return stale
+
+    # -- stepping -----------------------------------------------------------------------------
+    def step(self, t: float):
+        """One accepted TS step (PETSc retries failed solves with smaller steps); returns
+        TS's converged reason (< 0: no step could be taken)."""
+        try:
+            self.ts.step()
+        except PETSc.Error as e:
+            self.restore()
+            raise RunStopped(
+                "petsc-error",
+                f"PETSc failed in the step after t={t:.6g}: {petsc_options.error_message(e)} "
+                "(if you gave -gf_ts/-gf_snes/-gf_ksp/-gf_pc options, they may not suit this "
+                "implicit DAE)", t) from None
+        reason = self.ts.getConvergedReason()
+        self._load(self.x)
+        return reason
+
+    def remember(self):
+        """Keep the current (accepted, checked) state to return to if the run stops."""
+        if self._good is None:
+            self._good = self.x.duplicate()
+        self.x.copy(self._good)
+
+    def restore(self):
+        if self._good is not None:
+            self._good.copy(self.x)
+        self._load(self.x)
+
+    def counters(self) -> dict:
+        ts = self.ts
+        return {"steps": ts.getStepNumber(), "newton_iterations": ts.getSNESIterations(),
+                "linear_iterations": ts.getKSPIterations(),
+                "rejected_steps": ts.getStepRejections(),
+                "failed_nonlinear_solves": ts.getSNESFailures(),
+                "folded_newton_iterates": self.tangled_iterates,
+                "preconditioner_builds": self.preconditioner_builds}

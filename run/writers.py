@@ -1,0 +1,164 @@
+"""What a run writes, as small objects the time loop calls: the ParaView snapshots, the
+pictures and summary.json (energy.csv is run.output.EnergyLog, written row by row).
+
+All of them write through the run's OutputFolder (atomic, failures recorded instead of raised
+on rank 0 alone). Gathering data is collective and happens before rank 0 writes.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import compat, output, plots, signals
+
+
+class Snapshots:
+    """surface_NNNN.vtu + surface.pvd at the snapshot times, surface_last.vtu for a stopped
+    run; keeps the gathered states for field.png."""
+
+    def __init__(self, run):
+        self.run = run
+        self.states: list[dict] = []     # one per snapshot (rank 0)
+        self.last: dict | None = None    # the last good state of a stopped run (rank 0)
+        self.pvd: list[tuple[float, str]] = []
+        self.flat_mesh = None
+
+    def gather(self, t: float, energy: float | None):
+        """Collective: the state of every rank on rank 0 (None elsewhere)."""
+        p = self.run.problem
+        pts, data = p.cell_values()
+        P, D = output.gather_cells(p.comm, pts, data)
+        if p.comm.rank != 0:
+            return None
+        surf = p.surface
+        if self.flat_mesh is None:
+            cell = "interval" if surf.tdim == 1 else "triangle"
+            self.flat_mesh = output.FlatMesh(P, cell, p.degree, surf.size,
+                                             extrude=surf.cells[0] if surf.reduced else 0)
+        fm = self.flat_mesh
+        return {"t": t, "energy": energy, "Y": fm.Y, "D": D,
+                "u": D["u"].reshape(-1, 2)[fm.first], "q": D["q"].reshape(-1, 2)[fm.first]}
+
+    def write(self, state: dict | None, tag: str | None = None):
+        """Rank 0: write one gathered state (tag None: the next snapshot; "last")."""
+        if state is None:
+            return
+        if tag is None:
+            self.states.append(state)
+        else:
+            self.last = state
+        if not self.run.scene["output"]["vtk"]:
+            return
+        fm, D = self.flat_mesh, state["D"]
+        Y = fm.reference_points()
+        u, q, mu = (fm.point_values(D[k]) for k in ("u", "q", "mu"))
+        name = f"surface_{len(self.pvd):04d}.vtu" if tag is None else f"surface_{tag}.vtu"
+        text = output.vtu_text(output.pad3(Y + u), fm.cells, fm.vtk_type, {
+            "displacement": output.pad3(u), "q": output.pad3(q), "mu": output.pad3(mu),
+            "q_length": np.linalg.norm(q, axis=1), "Y": output.pad3(Y)})
+        folder = self.run.folder
+        if folder.write_text(name, text):
+            self.pvd.append((state["t"], name))
+            folder.write_text("surface.pvd", output.pvd_text(self.pvd))
+
+    def snapshot(self, t: float, energy: float | None):
+        """Collective: a snapshot at t (the run's on_snapshot hook first, on every rank)."""
+        if self.run.on_snapshot is not None:
+            self.run.on_snapshot(t, self.run.problem)
+        self.write(self.gather(t, energy))
+
+
+class Plots:
+    """energy.png (energy, steps and energy-law check against time) and field.png."""
+
+    def __init__(self, run):
+        self.run = run
+
+    def write(self, snapshots: Snapshots):
+        r = self.run
+        if r.rank != 0 or not r.scene["output"]["plots"] or r.log is None or not r.log.rows:
+            return
+        rows = r.log.rows
+        cols = {k: np.array([plots.finite_or_nan(row.get(k)) for row in rows], dtype=float)
+                for k in ("t", "dt", "energy", "rate_measured", "rate_predicted",
+                          "rate_predicted_step")}
+        f = r.scene["flow"]
+        label = f"{f['gauge']}/{f['time_derivative']}"
+        title = f"{label}: P{r.problem.degree}, {r.scene['surface']['cells']} cells"
+        if r.stop is not None and r.stop.t is not None:
+            title += f" (stopped: {r.stop.kind} at t={r.stop.t:.4g})"
+        save = lambda name: (lambda fig: r.folder.savefig(name, fig, dpi=130))  # noqa: E731
+        with signals.optional():
+            plots.energy_plot(save("energy.png"), {label: cols}, title=title)
+        states = list(snapshots.states)
+        if r.stop is not None and snapshots.last is not None:
+            states.append(snapshots.last)
+        surf = r.problem.surface
+        with signals.optional():
+            plots.field_plot(save("field.png"), states, surf.size, surf.cells, surf.reduced,
+                             title=title)
+
+
+class Summary:
+    """summary.json: the scene as run, versions, unknowns and terms, counters, wall times, the
+    energy at the snapshots, final values, status and the reason for a stop.
+
+    ``collect`` (collective) refreshes the parts that need every rank; ``write`` (rank 0)
+    writes from what was collected last, so it can be called from a signal handler."""
+
+    def __init__(self, run):
+        self.run = run
+        self.collected: dict = {}
+        self._versions = compat.versions()
+
+    def collect(self):
+        r = self.run
+        c = {}
+        p = getattr(r, "problem", None)
+        if p is not None:
+            c.update(p.describe())
+            c["compile_time_s"] = p.compile_time
+            c["quadrature_degree"] = p.quadrature_degree
+            if r.last_row is not None:
+                c["final_ranges"] = p.ranges()
+        if getattr(r, "stepper", None) is not None:
+            c["counters"] = r.stepper.counters()
+            c["counters"]["energy_rejections"] = r.energy_rejections
+        self.collected = c
+
+    def data(self) -> dict:
+        r = self.run
+        c = self.collected
+        s = {
+            "status": r.status,
+            "scene_file": r.scene_path,
+            "scene": r.scene,
+            "versions": self._versions,
+            "mpi_ranks": r.comm.size,
+            "wall_time_s": {k: v for k, v in r.wall.items() if k != "start"},
+        }
+        if r.stop is not None:
+            s["stop"] = {"kind": r.stop.kind, "message": str(r.stop), "t": r.stop.t}
+            if getattr(r.stop, "signal", None):
+                s["stop"]["signal"] = r.stop.signal
+        for k in ("unknowns", "dofs", "active_terms", "energy_terms", "compile_time_s",
+                  "quadrature_degree", "counters"):
+            if k in c:
+                s[k] = c[k]
+        if r.last_row is not None:
+            s["energy_law"] = r.energy_law_check()
+            s["final"] = {k: r.last_row[k] for k in ("t", "energy")}
+            s["final"].update(c.get("final_ranges", {}))
+        s["snapshots"] = [{"t": sn["t"], "energy": sn.get("energy")}
+                          for sn in r.snapshots.states] if r.snapshots else []
+        if r.warnings:
+            s["warnings"] = list(r.warnings)
+        if r.folder is not None and r.folder.skipped:
+            s["not_written"] = sorted(set(r.folder.skipped))
+        return s
+
+    def write(self) -> dict:
+        s = self.data()
+        r = self.run
+        if r.rank == 0 and r.folder is not None:
+            r.folder.write_text("summary.json", output.json_text(s))
+        return s
