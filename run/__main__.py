@@ -59,13 +59,14 @@ def _main(ctx, argv):
         if run.folder is not None:
             ctx.out = out
     if ctx.comm.rank == 0:
-        print(f"gaugeflow: done; results in {out}/")
+        cli.quiet_print(f"gaugeflow: done; results in {out}/")
     return 0
 
 
 def main(argv=None):
+    script = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
-    return cli.guarded(lambda ctx: _main(ctx, argv))
+    return cli.guarded(lambda ctx: _main(ctx, argv), script=script)
 
 
 if __name__ == "__main__":

@@ -68,6 +68,15 @@ def _looks_like_option(a: str) -> bool:
 
 def init_petsc(prog: str, petsc_args: list[str]):
     import petsc4py
+    if not any(a.lstrip("-") == "options_left" for a in petsc_args):
+        # gaugeflow reports unused options itself, in one line (run.petsc_options); PETSc
+        # 3.22 would also print its own block at exit, after the error line
+        petsc_args = petsc_args + ["-options_left", "0"]
+    if "-no_signal_handler" not in petsc_args:
+        # signals are gaugeflow's (run.signals: a clean stop); PETSc's handlers would abort
+        # on SIGTERM/SIGPIPE/SIGUSR1 and, at PetscFinalize, reset SIGINT to its default, so
+        # that a late Ctrl-C would kill a run that has already written everything
+        petsc_args = petsc_args + ["-no_signal_handler"]
     petsc4py.init([prog] + petsc_args)
     import dolfinx  # noqa: F401  (after petsc4py.init, on purpose)
     # cffi/setuptools reset the root logger to INFO while compiling forms; silence INFO globally

@@ -40,8 +40,18 @@ class Context:
         self.comm = None
 
 
+def _env_rank() -> int:
+    """This process's rank as the MPI launcher tells it (before MPI is initialised: bad input
+    is reported before PETSc and MPI start)."""
+    for k in ("OMPI_COMM_WORLD_RANK", "PMIX_RANK", "PMI_RANK", "MV2_COMM_WORLD_RANK"):
+        v = os.environ.get(k)
+        if v is not None and v.isdigit():
+            return int(v)
+    return 0
+
+
 def _rank(ctx) -> int:
-    return ctx.comm.rank if ctx.comm is not None else 0
+    return ctx.comm.rank if ctx.comm is not None else _env_rank()
 
 
 def say(ctx, line: str):
@@ -90,15 +100,19 @@ def _abort_others(ctx, code: int):
             ctx.comm.Abort(code)
 
 
-def guarded(body, prog: str = "gaugeflow") -> int:
-    """Run ``body(ctx)`` and turn every outcome into an exit code and at most one line."""
+def guarded(body, prog: str = "gaugeflow", script: bool = False) -> int:
+    """Run ``body(ctx)`` and turn every outcome into an exit code and at most one line.
+
+    ``script``: the process ends after this, so a late signal (after the final writes) must
+    still find gaugeflow's handler (which only records it); called in-process (the tests),
+    the previous handlers are put back."""
     ctx = Context()
     warnings.filterwarnings("ignore", category=RuntimeWarning)  # numerics are checked in words
     try:
         return _guarded(body, prog, ctx)
     finally:
-        if signals.installed():
-            signals.uninstall()   # (when called in-process, e.g. from the tests)
+        if signals.installed() and not script:
+            signals.uninstall()
 
 
 def _guarded(body, prog, ctx) -> int:
@@ -159,7 +173,16 @@ def quiet_print(*a, **k):
 
 
 def exit_after(code: int):
-    """sys.exit that does not print 'Exception ignored ... BrokenPipeError' at shutdown."""
+    """sys.exit for the entry points: everything is written, so signals that arrive from now
+    on are ignored (Python resets the handlers it installed to the defaults while it shuts
+    down -- but not ignored ones --, and a late Ctrl-C would then kill the process and
+    replace the exit code); and no 'Exception ignored ... BrokenPipeError' at shutdown."""
+    import signal as _signal
+    for s in signals.HANDLED:
+        try:
+            _signal.signal(s, _signal.SIG_IGN)
+        except (OSError, ValueError):
+            pass
     try:
         sys.stdout.flush()
     except (BrokenPipeError, OSError, ValueError):

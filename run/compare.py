@@ -72,8 +72,9 @@ def _main(ctx, argv):
 
 def main(argv=None):
     from run import cli
+    script = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
-    return cli.guarded(lambda ctx: _main(ctx, argv))
+    return cli.guarded(lambda ctx: _main(ctx, argv), script=script)
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ for a rank that is elsewhere.
 """
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -157,9 +158,13 @@ class Run:
     def _signal_stop(self, signum) -> RunStopped:
         t = self.last_row["t"] if self.last_row else None
         name = signals.name(signum)
-        where = f"at t={t:.6g}" if t is not None else "during set-up"
-        stop = RunStopped("signal", f"stopped by {name} {where}; every accepted step is in "
-                          "energy.csv and the last good state is kept", t)
+        if t is None or self.phase != "stepping":
+            text = f"stopped by {name} during set-up, before the first step"
+        else:
+            text = (f"stopped by {name} at t={t:.6g}; every accepted step is in energy.csv "
+                    "and the last good state is kept")
+        stop = RunStopped("signal", text, t)
+        stop.collective_safe = self.phase == "stepping"
         stop.signal = name
         stop.exit_code = signals.exit_code(signum)
         return stop
@@ -287,8 +292,16 @@ class Run:
                    "the run (E(end) - E(0) against the integrated predicted rate): the steps are "
                    "too large for the dynamics; the result is not accurate in time (use "
                    "time.adaptive = true or smaller steps)")
-            self.warnings.append(msg)
-            self.echo(f"gaugeflow: warning: {msg}")
+            self._warn(msg)
+
+    def _warn(self, msg: str):
+        """A warning: kept in summary.json and printed once, on stderr."""
+        self.warnings.append(msg)
+        if self.rank == 0:
+            try:
+                print(f"gaugeflow: warning: {msg}", file=sys.stderr, flush=True)
+            except (OSError, ValueError):
+                pass
 
     def _unused_options(self):
         """PETSc options under the prefix that nothing read (typos): said, not ignored."""
@@ -296,8 +309,7 @@ class Run:
         if unused:
             msg = (f"PETSc options not used by any solver: {', '.join(unused)} (a typo, or an "
                    "option of a solver type that is not in use; -gf_ts_view shows the solver)")
-            self.warnings.append(msg)
-            self.echo(f"gaugeflow: warning: {msg}")
+            self._warn(msg)
 
     def energy_law_check(self) -> dict:
         """How well the run satisfies its energy law (eq:dissipation):
@@ -328,29 +340,37 @@ class Run:
         if lost and folder.recreate():
             # the folder disappeared during the run: write what was computed again
             folder.write_text("energy.csv", self.log.text() if self.log else "")
+            self.snapshots.pvd.clear()   # the snapshot files went with the folder
         last = None
         if self.phase == "stepping" and self.stop is not None and self.last_row is not None:
             self.stepper.restore()
-            done = self.snapshots.states and abs(self.snapshots.states[-1]["t"]
-                                                 - self.last_row["t"]) < 1e-14
+            # the last state is already on disk if it was the last snapshot (written: rank 0
+            # knows; every rank must take the same decision, since gathering is collective)
+            states = self.snapshots.states
+            done = bool(states) and abs(states[-1]["t"] - self.last_row["t"]) < 1e-14 and \
+                states[-1].get("written", True)
+            done = self.comm.bcast(done, root=0)
             if not done:
                 last = self.snapshots.gather(self.last_row["t"], self.last_row["energy"])
         if self.phase != "broken" and getattr(self, "problem", None) is not None:
             self.summary_writer.collect()
+        if self.stop is not None and self.stop.kind == "output-error":
+            self.stop = self._output_stop(lost)
         if self.rank == 0:
             try:
                 with signals.optional():
                     self.snapshots.write(last, tag="last")
             except signals.SkipOutput:
                 folder.skipped.append("surface_last.vtu")
+            # the complete summary before the pictures (which take longest): a run killed
+            # now (mpirun sends SIGKILL ~1 s after SIGTERM) still has it
+            self.summary_writer.write()
             try:
                 writers.Plots(self).write(self.snapshots)
             except signals.SkipOutput:
                 folder.skipped += ["energy.png", "field.png"]
         self.wall["output_plots"] = time.perf_counter() - t1
         self.wall["total"] = time.perf_counter() - self.wall["start"]
-        if self.stop is not None and self.stop.kind == "output-error":
-            self.stop = self._output_stop(lost)
         self.summary = self.summary_writer.write()
 
     def _output_stop(self, lost: bool) -> RunStopped:
@@ -359,12 +379,16 @@ class Run:
         msg = str(self.stop)
         if self.rank == 0:
             skipped = sorted(set(self.folder.skipped) - {"energy.csv"})
+            on_disk = self.log.written if self.log else 0
             if lost:
                 msg += (f"; the folder was created again with what had been computed "
-                        f"(energy.csv with {n} steps, the last state and summary.json)")
+                        f"(energy.csv with {n} rows, the last state and summary.json)")
+            elif on_disk == n:
+                msg += f"; kept: energy.csv with every accepted step ({n} row{'s' * (n != 1)})"
             else:
-                msg += f"; kept: energy.csv with every accepted step ({n})"
+                msg += f"; kept: energy.csv with {on_disk} of the {n} rows"
             if skipped:
                 msg += f"; not written: {', '.join(skipped)}"
-            msg += "; make room (or keep the folder) and run again"
+            msg += ("; keep the output folder while a run writes into it" if lost else
+                    "; make room on the disk and run again")
         return RunStopped("output-error", self.comm.bcast(msg, root=0), self.stop.t)

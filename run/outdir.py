@@ -195,6 +195,29 @@ class OutputFolder:
     def write_text(self, name: str, text: str) -> bool:
         return self.atomic(name, lambda fh: fh.write(text))
 
+    def write_vital(self, name: str, text: str, minimal: str | None = None) -> bool:
+        """A file that must not be left stale (summary.json): atomically if possible; on a
+        full disk, in place over the old version (whose space is freed first), and if even
+        that fails, the ``minimal`` text in place."""
+        if self.atomic(name, lambda fh: fh.write(text)):
+            return True
+        target = self.path / name
+        for t in (text, minimal):
+            if t is None:
+                continue
+            try:
+                with open(target, "w") as fh:
+                    fh.write(t)
+                self.skipped = [x for x in self.skipped if x != name]
+                return True
+            except OSError:
+                try:
+                    with open(target, "w"):
+                        pass
+                except OSError:
+                    pass
+        return False
+
     def savefig(self, name: str, fig, **kw) -> bool:
         return self.atomic(name, lambda fh: fig.savefig(fh, format="png", **kw), binary=True)
 

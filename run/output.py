@@ -41,6 +41,7 @@ class EnergyLog:
         self.rows: list[dict] = []
         self.name = name
         self.file = AppendLog(folder, name)
+        self.written = 0     # rows that are on disk
         self.file.write(self._line(dict(zip(columns, columns))))
 
     def _line(self, row: dict) -> str:
@@ -51,7 +52,8 @@ class EnergyLog:
 
     def add(self, row: dict):
         self.rows.append(row)
-        self.file.write(self._line(row))
+        if self.file.write(self._line(row)):
+            self.written = len(self.rows)
 
     def text(self) -> str:
         return self._line(dict(zip(self.columns, self.columns))) + "".join(

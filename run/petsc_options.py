@@ -18,6 +18,9 @@ PREFIX = "gf_"
 
 #: gaugeflow's own long options; a single-dash spelling of one of them is a typo
 OUR_LONG_OPTIONS = ("out", "set", "overwrite", "quick", "docs", "work", "help")
+#: global PETSc options that PETSc reads only when it finishes (so unused at start-up)
+READ_AT_EXIT = ("options_left", "no_signal_handler", "log_view", "log_summary", "malloc_dump", "malloc_view",
+                "memory_view", "objects_dump", "log_trace", "log_all")
 
 DEFAULT_PETSC = {
     "snes_type": "newtonls",
@@ -126,7 +129,7 @@ def unprefixed_leftovers(prefix: str = PREFIX) -> list[str]:
         return []
     out = []
     for name, value in left.items():
-        if name.startswith(prefix):
+        if name.startswith(prefix) or name in READ_AT_EXIT:
             continue
         shown = f"-{name}" + (f" {value}" if value else "")
         if name in OUR_LONG_OPTIONS:
@@ -160,9 +163,12 @@ def blame(err: PETSc.Error, given: dict) -> str:
     option whose value appears in PETSc's message, else all of them."""
     msg = error_message(err)
     words = set(msg.replace(",", " ").replace(":", " ").split())
-    hit = [f"-{k} {v}" for k, v in given.items() if str(v) and str(v) in words]
+
+    def shown(k, v):
+        return f"-{k} {v}" if v not in (None, "") else f"-{k} (no value)"
+    hit = [shown(k, v) for k, v in given.items() if v not in (None, "") and str(v) in words]
     if not hit:
-        hit = [f"-{k} {v}".strip() for k, v in given.items()]
+        hit = [shown(k, v) for k, v in given.items()]
     return ", ".join(hit)
 
 

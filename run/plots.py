@@ -36,10 +36,14 @@ def energy_plot(path, curves: dict[str, dict], title: str = ""):
     """
     fig, axes = plt.subplots(3, 1, figsize=(7, 9), sharex=True,
                              gridspec_kw={"height_ratios": [3, 1.3, 1.3]})
+    stepped = [c for c in curves.values() if np.any(c["t"] > 0)]
     for label, c in curves.items():
         t, E = c["t"], c["energy"]
         sel = t > 0
         color = COLORS.get(label.split()[0].split("/")[0], None)
+        if not sel.any():   # only the initial state: a point at t = 0 on a linear axis
+            axes[0].plot(t[:1], E[:1], "o", color=color, label=f"{label} (no step after t=0)")
+            continue
         axes[0].plot(t[sel], E[sel], "-", color=color, label=label)
         axes[0].plot(t[sel], E[sel], ".", color="gray", alpha=0.35, ms=3)
         axes[1].loglog(t[sel], c["dt"][sel], ".-", color=color, ms=2, lw=0.8)
@@ -47,13 +51,14 @@ def energy_plot(path, curves: dict[str, dict], title: str = ""):
         if pred is None:
             pred = c["rate_predicted"]
         mism = np.abs(c["rate_measured"] - pred) / np.maximum(np.abs(pred), 1e-300)
-        ok = sel & np.isfinite(mism)
+        ok = sel & np.isfinite(mism) & (mism > 0)
         if ok.any():
             axes[2].loglog(t[ok], mism[ok], ".", color=color, ms=2)
-    axes[0].set_xscale("log")
+    if stepped:
+        axes[0].set_xscale("log")
+        if all((c["energy"][c["t"] > 0] > 0).all() for c in stepped):
+            axes[0].set_yscale("log")
     axes[0].set_ylabel("energy E")
-    if any((c["energy"][c["t"] > 0] > 0).all() for c in curves.values() if len(c["t"])):
-        axes[0].set_yscale("log")
     axes[0].legend(fontsize=8)
     axes[0].grid(True, which="both", alpha=0.3)
     axes[0].set_title(title or "energy")

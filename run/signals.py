@@ -1,5 +1,6 @@
 """Signals stop a run cleanly: SIGINT (Ctrl-C), SIGTERM (schedulers, ``kill``, and what
-``mpirun`` forwards to every rank when it is interrupted), SIGHUP (a closed terminal).
+``mpirun`` forwards to every rank when it is interrupted), SIGHUP (a closed terminal),
+SIGUSR1/SIGUSR2 (schedulers' warning before a time limit).
 
 The entry points call ``install()``. What a signal does depends on the phase of the run:
 
@@ -15,7 +16,7 @@ The entry points call ``install()``. What a signal does depends on the phase of 
   atomic, so nothing half-written is left, and summary.json is always written.
 
 A run stopped by a signal exits with 128 + the signal number (130 for SIGINT, 143 for
-SIGTERM, 129 for SIGHUP), the shell convention that batch scripts and schedulers use to tell
+SIGTERM, 129 for SIGHUP, 138/140 for SIGUSR1/2), the shell convention that batch scripts and schedulers use to tell
 "killed" from "failed" (exit 3 is kept for runs the numerics stopped).
 """
 from __future__ import annotations
@@ -23,7 +24,9 @@ from __future__ import annotations
 import contextlib
 import signal
 
-HANDLED = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+# SIGUSR1/2: what schedulers send ahead of a time limit (Slurm --signal=USR1@120), and what
+# PETSc's own handler would otherwise turn into an abort
+HANDLED = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGUSR1, signal.SIGUSR2)
 
 
 class Interrupted(BaseException):
@@ -72,18 +75,24 @@ def _handler(signum, frame):
 
 
 def install():
-    """Install the handlers (entry points only; the main thread)."""
+    """Install the handlers (entry points only; the main thread, after PETSc started: PETSc
+    installs its own handlers, which abort the process)."""
     if _S.installed:
         return
     for s in HANDLED:
         _S.previous[s] = signal.getsignal(s)
         signal.signal(s, _handler)
+    # a closed stdout (``python3 -m run ... | head``) is an EPIPE write error that the echo
+    # handles, as in any Python program, not a signal that PETSc turns into an abort
+    _S.previous[signal.SIGPIPE] = signal.getsignal(signal.SIGPIPE)
+    signal.signal(signal.SIGPIPE, signal.SIG_IGN)
     _S.installed = True
 
 
 def uninstall():
     for s, h in _S.previous.items():
-        signal.signal(s, h)
+        # a handler installed from C (PETSc's) reads back as None: the default then
+        signal.signal(s, h if h is not None else signal.SIG_DFL)
     _S.previous.clear()
     _S.installed = False
     reset()

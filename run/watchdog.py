@@ -58,7 +58,8 @@ def mark_killed(out: Path):
                     + (f" after t={t:.6g}" if t is not None else " during set-up")
                     + " without finishing its output (SIGKILL, the out-of-memory killer, "
                     "mpirun killing its ranks after a signal, or a crash in compiled code); "
-                    "energy.csv holds every accepted step up to then"),
+                    + ("energy.csv holds every accepted step up to then" if t is not None
+                       else "nothing had been computed yet")),
     }
     tmp = out / f".summary.json.{os.getpid()}.watchdog.tmp"
     try:

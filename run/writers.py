@@ -56,7 +56,8 @@ class Snapshots:
             "displacement": output.pad3(u), "q": output.pad3(q), "mu": output.pad3(mu),
             "q_length": np.linalg.norm(q, axis=1), "Y": output.pad3(Y)})
         folder = self.run.folder
-        if folder.write_text(name, text):
+        state["written"] = folder.write_text(name, text)
+        if state["written"]:
             self.pvd.append((state["t"], name))
             folder.write_text("surface.pvd", output.pvd_text(self.pvd))
 
@@ -160,5 +161,6 @@ class Summary:
         s = self.data()
         r = self.run
         if r.rank == 0 and r.folder is not None:
-            r.folder.write_text("summary.json", output.json_text(s))
+            minimal = {k: s[k] for k in ("status", "stop", "final", "not_written") if k in s}
+            r.folder.write_vital("summary.json", output.json_text(s), output.json_text(minimal))
         return s

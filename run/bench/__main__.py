@@ -32,8 +32,8 @@ def _main(ctx, argv):
     work = Path(a.work) if a.work else Path("results") / f"bench_{a.what}"
     # both folders may hold other files: the benchmark replaces only its own run folders in
     # --work (each with --overwrite) and its own result files in --docs (atomically)
-    outdir.prepare(work, ctx.comm, overwrite=True, patterns=(), what="--work")
     outdir.prepare(docs, ctx.comm, overwrite=True, patterns=(), what="--docs")
+    outdir.prepare(work, ctx.comm, overwrite=True, patterns=(), what="--work")
     ctx.out = work
     t0 = time.perf_counter()
     if a.what == "accuracy":
@@ -49,8 +49,9 @@ def _main(ctx, argv):
 
 
 def main(argv=None):
+    script = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
-    return cli.guarded(lambda ctx: _main(ctx, argv), prog="gaugeflow bench")
+    return cli.guarded(lambda ctx: _main(ctx, argv), prog="gaugeflow bench", script=script)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,590 @@
+"""Every bad input and every fault ends cleanly: one line that names the problem, the exit
+code of its class, no traceback, nothing lost, nothing written outside the output folder.
+
+Each case runs the real entry point (``python3 -m run``, ``run.batch``, ``run.bench``,
+``run.compare``) as a subprocess in an empty working directory and checks: the exit code,
+exactly one ``gaugeflow: error|stopped|internal error`` line on stderr containing the case's
+words (the key, the bound...), no ``Traceback`` anywhere, summary.json's status and stop
+kind where a run started, and that every file that appeared is inside the output folder.
+Signal cases interrupt a real running process (``send_signal``) after it has logged steps
+and check that energy.csv still holds every accepted step as whole lines.
+
+Exit codes (README, run/cli.py): 1 internal error, 2 bad input, 3 stopped early, 128+n
+stopped by signal n. Which guard each case exercises is its ``guard`` entry.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT
+
+PY = sys.executable
+SCENE1 = str(ROOT / "run/scenes/flat_twist_1d.toml")
+SCENE2 = str(ROOT / "run/scenes/flat_twist_2d.toml")
+FAST = ["--set", "surface.cells=[4,40]", "--set", "time.t_end=0.002", "--set",
+        "output.plots=false", "--set", "output.vtk=false"]
+# a run that takes steps for a long while (fixed steps of 1e-3 up to t = 10), to be interrupted
+LONG = ["--set", "surface.cells=[4,60]", "--set", "time.adaptive=false", "--set",
+        "time.dt=1e-3", "--set", "output.plots=false", "--set", "output.times=[0, 0.005]"]
+ERROR_PREFIXES = ("gaugeflow: error:", "gaugeflow: stopped:", "gaugeflow: internal error:",
+                  "gaugeflow bench: error:")
+
+
+def env(**extra):
+    e = dict(os.environ, PYTHONPATH=str(ROOT), OMPI_ALLOW_RUN_AS_ROOT="1",
+             OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMPI_MCA_rmaps_base_oversubscribe="1")
+    e.update(extra)
+    return e
+
+
+def mpirun():
+    m = shutil.which("mpirun")
+    if m is None:
+        pytest.skip("mpirun not installed")
+    return [m, "-n", "2"]
+
+
+def files_under(d: Path) -> set[Path]:
+    return {p for p in d.rglob("*") if p.is_file()}
+
+
+@dataclass
+class Result:
+    code: int
+    out: str
+    err: str
+    cwd: Path
+
+    @property
+    def error_lines(self):
+        return [line for line in self.err.splitlines() if line.startswith(ERROR_PREFIXES)]
+
+    def summary(self, out="out"):
+        return json.loads((self.cwd / out / "summary.json").read_text())
+
+    def rows(self, out="out"):
+        text = (self.cwd / out / "energy.csv").read_text()
+        assert text.endswith("\n"), "energy.csv ends in the middle of a line"
+        return list(csv.DictReader(text.splitlines()))
+
+
+def run(tmp_path, args, module="run", out="out", nproc=1, extra_env=None, timeout=300,
+        before=None) -> Result:
+    """Run an entry point in an empty working directory ``tmp_path/cwd``."""
+    cwd = tmp_path / "cwd"
+    cwd.mkdir(exist_ok=True)
+    if before:
+        before(cwd)
+    cmd = [PY, "-m", module] + list(args) + (["--out", out] if out else [])
+    if nproc > 1:
+        cmd = mpirun() + cmd
+    p = subprocess.run(cmd, cwd=cwd, env=env(**(extra_env or {})), capture_output=True,
+                       text=True, timeout=timeout)
+    return Result(p.returncode, p.stdout, p.stderr, cwd)
+
+
+def check(r: Result, code, words=(), status=None, stop=None, out="out", mpi=False,
+          allow_outside=()):
+    assert r.code == code, (r.code, r.out[-2000:], r.err[-2000:])
+    assert "Traceback" not in r.out + r.err, r.err[-3000:]
+    lines = r.error_lines
+    if code == 0:
+        assert not lines, r.err
+    else:
+        assert len(lines) == 1, r.err
+        for w in words:
+            assert w in lines[0], (w, lines[0])
+        assert len(lines[0]) < 1000, len(lines[0])
+    if not mpi:
+        # nothing but gaugeflow's own lines on stderr (no PETSc blocks, no warnings module)
+        stray = [line for line in r.err.splitlines()
+                 if line.strip() and not line.startswith(("gaugeflow", "  "))]
+        assert not stray, stray
+    if status is not None:
+        s = r.summary(out)
+        assert s["status"] == status, s.get("stop")
+        if stop is not None:
+            assert s["stop"]["kind"] == stop, s["stop"]
+    outside = [p for p in files_under(r.cwd) if out is None or
+               (r.cwd / out) not in p.parents and p.name not in allow_outside]
+    assert not outside, outside
+
+
+# -- bad input: scene files, --set values, limits, --out, options ----------------------------------
+def _write(name, content, mode="w"):
+    def f(cwd):
+        with open(cwd / name, mode) as fh:
+            fh.write(content)
+    return f
+
+
+@dataclass
+class Case:
+    id: str
+    args: list
+    code: int
+    words: tuple
+    guard: str
+    before: object = None
+    status: str | None = None
+    stop: str | None = None
+    allow_outside: tuple = ()
+    module: str = "run"
+    out: str | None = "out"
+
+
+NESTED_TOML = "[surface]\nkind = \"periodic-rectangle\"\n[petsc]\nx = " + "[" * 50000 + \
+    "]" * 50000 + "\n"
+DEEP_EXPR = "(" * 150 + "y" + ")" * 150
+LONG_EXPR = "+".join(["sin(2*pi*y)"] * 9000)     # > 100 kB
+
+BAD = [
+    Case("non-utf8-scene", ["s.toml"], 2, ("not UTF-8",), "scene.read_text",
+         _write("s.toml", b"\xff\xfe[surface]\n", "wb"), allow_outside=("s.toml",)),
+    Case("empty-scene", ["s.toml"], 2, ("is empty", "[surface]"), "scene.load: required table",
+         _write("s.toml", ""), allow_outside=("s.toml",)),
+    Case("scene-is-a-folder", ["."], 2, ("is a folder",), "scene.read_text"),
+    Case("scene-dev-zero", ["/dev/zero"], 2, ("not a regular file",), "scene.read_text"),
+    Case("scene-too-large", ["s.toml"], 2, ("kB",), "scene.read_text: MAX_SCENE_BYTES",
+         _write("s.toml", "# " + "x" * (1 << 21) + "\n"), allow_outside=("s.toml",)),
+    Case("malformed-toml", ["s.toml"], 2, ("malformed TOML",), "scene.parse_toml",
+         _write("s.toml", "[surface]\ncells = [4, \n"), allow_outside=("s.toml",)),
+    Case("toml-nested-too-deeply", ["s.toml"], 2, ("nested too deeply",),
+         "scene.parse_toml: RecursionError", _write("s.toml", NESTED_TOML),
+         allow_outside=("s.toml",)),
+    Case("401-digit-K", [SCENE1, "--set", "energy.K=" + "1" * 401], 2,
+         ("energy.K", "64 bits", "401 digits"), "scene._too_big"),
+    Case("401-digit-t_end", [SCENE1, "--set", "time.t_end=" + "9" * 401], 2,
+         ("time.t_end", "64 bits"), "scene._too_big"),
+    Case("inline-table-for-number", [SCENE1, "--set", "energy.K={ value = 0.1 }"], 2,
+         ("energy.K = { value = 0.1 }", "must be a number"), "tomltext.show"),
+    Case("bool-for-number", [SCENE1, "--set", "energy.K=true"], 2,
+         ("energy.K = true:", "must be a number"), "tomltext.show"),
+    Case("long-expression-abbreviated", [SCENE1, "--set", f'field.initial=["{LONG_EXPR}", "0"]'],
+         2, ("field.initial", "characters"), "expr MAX_LENGTH + tomltext.abbreviate"),
+    Case("deep-expression", [SCENE1, "--set", f'field.initial=["{"+".join(["y"] * 400)}", "0"]'],
+         2, ("field.initial", "nested too deeply"), "expr._depth"),
+    Case("unknown-key-suggests", [SCENE1, "--set", "energy.omga=1"], 2,
+         ("energy.omga", "did you mean 'omega'"), "scene.validate"),
+    Case("section-not-a-table", ["s.toml"], 2, ("[energy] must be a table",), "scene.validate",
+         _write("s.toml", "energy = 5\n[surface]\nkind = \"periodic-rectangle\"\n"),
+         allow_outside=("s.toml",)),
+    Case("huge-cell-count", [SCENE1, "--set", "surface.cells=[25, 1000000000]"], 2,
+         ("surface.cells", "limits.max_unknowns"), "scene._limits: max_unknowns"),
+    Case("huge-quadrature-degree", [SCENE1, "--set", "discretization.quadrature_degree=100000"],
+         2, ("discretization.quadrature_degree", "limits.max_quadrature_degree"),
+         "scene._limits: max_quadrature_degree"),
+    Case("too-many-snapshots", [SCENE1, "--set",
+                                "output.times=[" + ",".join(f"{i}e-6" for i in range(5000)) + "]"],
+         2, ("output.times", "limits.max_snapshots"), "scene._limits: max_snapshots"),
+    Case("too-many-fixed-steps", [SCENE1, "--set", "time.adaptive=false", "--set", "time.dt=1e-9",
+                                  "--set", "time.dt_min=1e-12"], 2,
+         ("limits.max_steps",), "scene._limits: max_steps"),
+    Case("lowered-limit-applies", [SCENE1, "--set", "limits.max_unknowns=100"] + FAST, 2,
+         ("limits.max_unknowns = 100",), "scene._limits reads [limits]"),
+    Case("absurd-size", [SCENE1, "--set", "surface.size=[1e-300, 1]"], 2,
+         ("surface.size", "[1e-06, 1e+06]"), "schema._size_check"),
+    Case("out-is-a-file", [SCENE1] + FAST, 2, ("--out", "existing file"), "outdir.check_path",
+         _write("out", "x"), out="out"),
+    Case("out-below-a-file", [SCENE1] + FAST, 2, ("is a file",), "outdir.check_path",
+         _write("f", "x"), out="f/out", allow_outside=("f",)),
+    Case("out-read-only", [SCENE1] + FAST, 2, ("--out", "cannot create"), "outdir.check_path",
+         out="/proc/gaugeflow-out"),
+    Case("out-holds-a-previous-run", [SCENE1] + FAST, 2, ("not empty", "--overwrite"),
+         "outdir.check_path: refuse non-empty",
+         lambda cwd: ((cwd / "out").mkdir(), (cwd / "out" / "surface_0004.vtu").write_text("old"))),
+    Case("single-dash-out", [SCENE1, "-out", "x"] + FAST, 2, ("-out", "two dashes"),
+         "petsc_options.unprefixed_leftovers"),
+    Case("unprefixed-petsc-option", [SCENE1, "-ts_type", "bdf"] + FAST, 2,
+         ("-ts_type", "-gf_ts_type"), "petsc_options.unprefixed_leftovers"),
+    Case("petsc-unknown-type", [SCENE1, "-gf_ksp_type", "nonsense"] + FAST, 2,
+         ("-gf_ksp_type nonsense", "Unable to find requested KSP type"),
+         "stepper: PETSc.Error at setFromOptions"),
+    Case("petsc-bad-number", [SCENE1, "-gf_snes_rtol", "abc"] + FAST, 2,
+         ("-gf_snes_rtol abc", "no numeric value"), "stepper: PETSc.Error at setFromOptions"),
+    Case("petsc-explicit-ts", [SCENE1, "-gf_ts_type", "rk"] + FAST, 2,
+         ("-gf_ts_type rk", "explicit"), "stepper: PETSc.Error at setFromOptions"),
+    Case("petsc-table-unknown-type", [SCENE1, "--set", "petsc.ksp_type=nonsense"] + FAST, 2,
+         ("-gf_ksp_type nonsense",), "stepper: blame() covers the [petsc] table"),
+    Case("unknown-argument", [SCENE1, "--bogus"], 2, ("unrecognized arguments: --bogus",),
+         "cli.ArgumentParser.error"),
+    Case("missing-scene-argument", [], 2, ("required: scene",), "cli.ArgumentParser.error"),
+    Case("missing-scene-file", ["nope.toml"], 2, ("cannot read scene",), "scene.read_text"),
+    Case("not-periodic-initial-field", [SCENE1, "--set", 'field.initial=["y", "0"]'] + FAST, 2,
+         ("field.initial", "not periodic"), "compose.set_initial_state",
+         status="failed", stop="bad-input"),
+    Case("nan-initial-field-no-warning", [SCENE1, "--set", 'field.initial=["log(y - 2)", "0"]']
+         + FAST, 2, ("field.initial", "NaN"), "compose.set_initial_state + np.errstate",
+         status="failed", stop="bad-input"),
+    Case("bench-unknown-benchmark", ["nonsense"], 2, ("invalid choice",),
+         "cli.ArgumentParser.error", module="run.bench", out=None),
+    Case("bench-docs-read-only", ["hard", "--quick", "--docs", "/proc/gaugeflow-docs", "--work",
+                                  "w"], 2, ("--docs", "cannot create"), "outdir.prepare (bench)",
+         module="run.bench", out=None, allow_outside=()),
+    Case("compare-not-a-run", ["."], 2, ("not a finished gaugeflow run folder",),
+         "compare.load", module="run.compare", out=None),
+]
+
+
+@pytest.mark.parametrize("case", BAD, ids=[c.id for c in BAD])
+def test_bad_input(case, tmp_path):
+    t0 = time.perf_counter()
+    r = run(tmp_path, case.args, module=case.module, out=case.out, before=case.before)
+    out = case.out if case.out and not case.out.startswith("/") else "out"
+    check(r, case.code, case.words, case.status, case.stop, out=out,
+          allow_outside=case.allow_outside + (("out",) if case.id == "out-is-a-file" else ()))
+    if case.id.startswith("huge-"):
+        # rejected from the scene alone: nothing was allocated or compiled
+        assert time.perf_counter() - t0 < 30
+    if case.id == "out-holds-a-previous-run":
+        assert (r.cwd / "out" / "surface_0004.vtu").read_text() == "old"   # untouched
+    if case.id == "long-expression-abbreviated":
+        assert len(r.error_lines[0]) < 400
+    if case.id == "nan-initial-field-no-warning":
+        assert "RuntimeWarning" not in r.err
+
+
+def test_overwrite_replaces_only_the_previous_runs_files(tmp_path):
+    def before(cwd):
+        (cwd / "out").mkdir()
+        for name in ("surface_0004.vtu", "surface_last.vtu", "summary.json", "notes.txt"):
+            (cwd / "out" / name).write_text("old")
+    r = run(tmp_path, [SCENE1, "--overwrite", "--set", "output.vtk=true"] + FAST[:-2],
+            before=before)
+    check(r, 0, status="completed")
+    names = {p.name for p in (r.cwd / "out").iterdir()}
+    assert "surface_0004.vtu" not in names and "surface_last.vtu" not in names
+    assert (r.cwd / "out" / "notes.txt").read_text() == "old"      # not ours: kept
+    assert r.summary()["status"] == "completed"
+
+
+def test_unused_petsc_option_is_reported_not_ignored(tmp_path):
+    r = run(tmp_path, [SCENE1, "-gf_snes_rtoll", "1e-3"] + FAST)
+    check(r, 0, status="completed")
+    assert "not used" in r.err and "-gf_snes_rtoll" in r.err
+    assert any("-gf_snes_rtoll" in w for w in r.summary()["warnings"])
+
+
+def test_closed_stdout_is_not_an_error(tmp_path):
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    p = subprocess.Popen([PY, "-m", "run", SCENE1, "--out", "out", "--set", "output.progress=0"]
+                         + FAST, cwd=cwd, env=env(), stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE)
+    p.stdout.readline()
+    p.stdout.close()            # like `| head -1`
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=300) == 0, err
+    assert "PETSC ERROR" not in err and "Traceback" not in err and "BrokenPipe" not in err
+    assert json.loads((cwd / "out" / "summary.json").read_text())["status"] == "completed"
+
+
+def test_internal_error_goes_to_a_crash_log(tmp_path):
+    # a genuine bug, injected from outside the package (the energy assembly raises)
+    code = ("import sys; from run import problem; "
+            "problem.GradientFlow.energies = lambda self: {}['energy']; "
+            "from run.__main__ import main; sys.exit(main(sys.argv[1:]))")
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    p = subprocess.run([PY, "-c", code, SCENE1, "--out", "out"] + FAST, cwd=cwd, env=env(),
+                       capture_output=True, text=True, timeout=300)
+    r = Result(p.returncode, p.stdout, p.stderr, cwd)
+    check(r, 1, ("internal error", "KeyError", "crash.log", "bug in gaugeflow"))
+    log = (cwd / "out" / "crash.log").read_text()
+    assert "Traceback" in log and "energies" in log
+    s = r.summary()
+    assert s["status"] == "failed" and s["stop"]["kind"] == "internal-error"
+
+
+# -- batch --------------------------------------------------------------------------------------
+def sweep(cwd, text):
+    (cwd / "s.toml").write_text(f'scene = "{SCENE1}"\n' + text)
+
+
+BATCH_BAD = [
+    ("member-name-escapes", '[set]\n"time.t_end" = 0.002\n[[member]]\nname = "../../x"\n',
+     ("member name", "../../x"), "batch.NAME"),
+    ("member-name-absolute", '[[member]]\nname = "/tmp/x"\n', ("member name",), "batch.NAME"),
+    ("set-is-not-a-table", "set = 5\n", ("set = 5", "table"), "batch._table"),
+    ("unknown-key-in-vary", '[vary]\n"flow.gaug" = ["upper"]\n', ("flow.gaug", "did you mean"),
+     "batch.check_members"),
+    ("unknown-key-in-set", '[set]\n"energy.Kk" = 1\n', ("energy.Kk",), "batch.check_members"),
+    ("bad-value-in-one-member", '[[member]]\nname = "a"\n[[member]]\nname = "b"\n'
+     'set = { "energy.K" = -1.0 }\n', ("member 'b'", "energy.K = -1.0"), "batch.check_members"),
+    ("too-many-members", "[vary]\n" + "".join(f'"energy.K{i}" = [{", ".join(["1"] * 10)}]\n'
+                                               for i in range(7)),
+     ("members (at most",), "batch.MAX_MEMBERS"),
+]
+
+
+@pytest.mark.parametrize("name,text,words,guard", BATCH_BAD, ids=[b[0] for b in BATCH_BAD])
+def test_bad_sweep_fails_before_any_member_runs(name, text, words, guard, tmp_path):
+    r = run(tmp_path, ["s.toml"], module="run.batch", out="a/b/bo",
+            before=lambda cwd: sweep(cwd, text))
+    check(r, 2, words, out="a/b/bo", allow_outside=("s.toml",))
+    assert not (r.cwd / "a").exists()      # nothing was created, nothing ran
+
+
+def test_missing_scene_and_non_utf8_sweep(tmp_path):
+    r = run(tmp_path, ["s.toml"], module="run.batch", out="bo",
+            before=_write("s.toml", 'scene = "nope.toml"\n'))
+    check(r, 2, ("cannot read scene",), out="bo", allow_outside=("s.toml",))
+    r = run(tmp_path, ["t.toml"], module="run.batch", out="bo",
+            before=_write("t.toml", b"scene = \xff\n", "wb"))
+    check(r, 2, ("not UTF-8",), out="bo", allow_outside=("s.toml", "t.toml"))
+
+
+def test_batch_refuses_a_folder_that_holds_another_batch(tmp_path):
+    def before(cwd):
+        sweep(cwd, '[set]\n"time.t_end" = 0.002\n"output.vtk" = false\n')
+        (cwd / "bo").mkdir()
+        (cwd / "bo" / "batch.csv").write_text("old")
+    r = run(tmp_path, ["s.toml"], module="run.batch", out="bo", before=before)
+    check(r, 2, ("not empty", "--overwrite"), out="bo", allow_outside=("s.toml",))
+
+
+# -- signals -------------------------------------------------------------------------------------
+def start(tmp_path, args, module="run", out="out", nproc=1, extra_env=None):
+    cwd = tmp_path / "cwd"
+    cwd.mkdir(exist_ok=True)
+    cmd = [PY, "-m", module] + args + ["--out", out]
+    if nproc > 1:
+        cmd = mpirun() + cmd
+    p = subprocess.Popen(cmd, cwd=cwd, env=env(**(extra_env or {})), stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    return p, cwd
+
+
+def wait_rows(csv_path: Path, n: int, p, timeout=240):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if p.poll() is not None:
+            raise AssertionError(f"the run ended before it was interrupted: {p.stderr.read()}")
+        try:
+            if csv_path.read_text().count("\n") > n:
+                return
+        except OSError:
+            pass
+        time.sleep(0.05)
+    raise AssertionError("the run did not log steps in time")
+
+
+def finish(p, cwd, timeout=120):
+    try:
+        out, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        raise AssertionError("the run did not stop after the signal")
+    return Result(p.returncode, out, err, cwd)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP],
+                         ids=["SIGTERM", "SIGINT", "SIGHUP"])
+def test_signal_stops_a_run_cleanly(sig, tmp_path):
+    p, cwd = start(tmp_path, [SCENE1] + LONG)
+    wait_rows(cwd / "out" / "energy.csv", 20, p)
+    p.send_signal(sig)
+    r = finish(p, cwd)
+    check(r, 128 + sig, ("stopped by " + signal.Signals(sig).name,), "stopped", "signal")
+    rows, s = r.rows(), r.summary()
+    assert len(rows) >= 21 and float(rows[-1]["t"]) == pytest.approx(s["final"]["t"])
+    steps = [float(x["t"]) for x in rows]
+    assert steps == sorted(steps) and len(set(steps)) == len(steps)
+    assert (cwd / "out" / "surface_last.vtu").exists()
+    assert not list((cwd / "out").glob(".*.tmp"))
+
+
+def test_second_sigint_during_the_final_writes(tmp_path):
+    p, cwd = start(tmp_path, [SCENE2, "--set", "output.plots=true", "--set",
+                              "surface.cells=[8,60]"])
+    wait_rows(cwd / "out" / "energy.csv", 15, p)
+    p.send_signal(signal.SIGINT)
+    time.sleep(0.05)
+    for _ in range(3):   # again, while it writes the last state and the pictures
+        p.send_signal(signal.SIGINT)
+        time.sleep(0.1)
+    r = finish(p, cwd)
+    check(r, 130, ("SIGINT",), "stopped", "signal")
+    s = r.summary()
+    assert s["final"]["t"] == pytest.approx(float(r.rows()[-1]["t"]))
+    assert not list((cwd / "out").glob(".*.tmp"))     # no half-written file anywhere
+    for png in set(s.get("not_written", [])) & {"energy.png", "field.png"}:
+        assert not (cwd / "out" / png).exists()
+
+
+def test_sigterm_during_form_compilation_and_the_cache_afterwards(tmp_path):
+    cache = tmp_path / "jit"
+    p, cwd = start(tmp_path, [SCENE1] + FAST, extra_env={"GAUGEFLOW_JIT_CACHE": str(cache)})
+    t0 = time.time()
+    while not list(cache.glob("*.c")) and time.time() - t0 < 120:
+        time.sleep(0.01)
+    p.send_signal(signal.SIGTERM)
+    r = finish(p, cwd)
+    check(r, 143, ("SIGTERM", "during set-up"), "stopped", "signal")
+    r2 = run(tmp_path, [SCENE1, "--overwrite"] + FAST,
+             extra_env={"GAUGEFLOW_JIT_CACHE": str(cache)}, timeout=600)
+    check(r2, 0, status="completed")
+
+
+def test_killed_compilation_does_not_break_later_runs(tmp_path):
+    """SIGKILL while FFCx compiles leaves a .c without its .c.cached in the cache (the state
+    that made every later run fail with FFCx's TimeoutError): the next run must recompile."""
+    cache = tmp_path / "jit"
+    p, cwd = start(tmp_path, [SCENE1] + FAST, extra_env={"GAUGEFLOW_JIT_CACHE": str(cache)})
+    stale = []
+    t0 = time.time()
+    while not stale and time.time() - t0 < 120:
+        stale = [c for c in cache.glob("*.c") if not Path(str(c) + ".cached").exists()]
+        time.sleep(0.005)
+    p.kill()
+    p.communicate()
+    assert stale and stale[0].exists(), "no compilation was caught in progress"
+    assert not Path(str(stale[0]) + ".cached").exists()
+    s = json.loads((cwd / "out" / "summary.json").read_text())
+    t1 = time.time()
+    while s["status"] == "running" and time.time() - t1 < 10:   # the watchdog's update
+        time.sleep(0.1)
+        s = json.loads((cwd / "out" / "summary.json").read_text())
+    assert s["status"] == "stopped" and s["stop"]["kind"] == "killed"
+    r2 = run(tmp_path, [SCENE1, "--overwrite"] + FAST,
+             extra_env={"GAUGEFLOW_JIT_CACHE": str(cache)}, timeout=600)
+    check(r2, 0, status="completed")
+
+
+def test_sigkill_mid_run_is_recorded_by_the_watchdog(tmp_path):
+    p, cwd = start(tmp_path, [SCENE1] + LONG)
+    wait_rows(cwd / "out" / "energy.csv", 20, p)
+    p.kill()
+    p.communicate()
+    t0 = time.time()
+    s = {"status": "running"}
+    while s["status"] == "running" and time.time() - t0 < 10:
+        time.sleep(0.1)
+        s = json.loads((cwd / "out" / "summary.json").read_text())
+    assert s["status"] == "stopped" and s["stop"]["kind"] == "killed", s
+    rows = list(csv.DictReader((cwd / "out" / "energy.csv").read_text().splitlines()))
+    assert s["stop"]["t"] == pytest.approx(float(rows[-1]["t"]))
+
+
+def test_sigint_stops_the_whole_batch(tmp_path):
+    def before(cwd):
+        sweep(cwd, '[set]\n"surface.cells" = [4, 60]\n"time.adaptive" = false\n'
+                   '"time.dt" = 1e-3\n"output.plots" = false\n"output.vtk" = false\n'
+                   '[vary]\n"flow.gauge" = ["material", "upper", "lower"]\n')
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    before(cwd)
+    p = subprocess.Popen([PY, "-m", "run.batch", "s.toml", "--out", "bo", "--set",
+                          "time.t_end=0.05"], cwd=cwd, env=env(), stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    wait_rows(cwd / "bo" / "gauge=upper" / "energy.csv", 10, p)
+    p.send_signal(signal.SIGINT)
+    r = finish(p, cwd)
+    check(r, 130, ("batch was stopped by SIGINT",), out="bo", allow_outside=("s.toml",))
+    rows = {x["member"]: x["status"] for x in
+            csv.DictReader((cwd / "bo" / "batch.csv").read_text().splitlines())}
+    assert rows == {"gauge=material": "completed", "gauge=upper": "stopped (signal)",
+                    "gauge=lower": "not run"}
+    assert json.loads((cwd / "bo" / "gauge=upper" / "summary.json").read_text())["status"] \
+        == "stopped"
+    assert not (cwd / "bo" / "gauge=lower").exists()
+
+
+# -- the disk ------------------------------------------------------------------------------------
+@pytest.fixture
+def small_disk(tmp_path):
+    """A real file system that fills up: a tmpfs of a given size (needs root)."""
+    mounts = []
+
+    def make(size_kb: int) -> Path:
+        d = tmp_path / f"disk{len(mounts)}"
+        d.mkdir()
+        p = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size_kb}k", "tmpfs", str(d)],
+                           capture_output=True)
+        if p.returncode != 0:
+            pytest.skip("cannot mount a small tmpfs here (needs root)")
+        mounts.append(d)
+        return d
+    yield make
+    for d in mounts:
+        subprocess.run(["umount", "-l", str(d)], capture_output=True)
+
+
+@pytest.mark.parametrize("size_kb,vtk,what", [(700, True, ".vtu"), (20, False, "energy.csv")],
+                         ids=["full-during-snapshot", "full-during-energy-csv"])
+def test_full_disk_stops_cleanly_and_keeps_whole_rows(size_kb, vtk, what, tmp_path,
+                                                      small_disk):
+    disk = small_disk(size_kb)
+    r = run(tmp_path, [SCENE1, "--set", f"output.vtk={str(vtk).lower()}", "--set",
+                       "output.plots=false"], out=str(disk / "o"))
+    assert r.code == 3, r.err
+    assert len(r.error_lines) == 1 and "No space left on device" in r.error_lines[0]
+    assert what in r.error_lines[0] and "Traceback" not in r.err
+    text = (disk / "o" / "energy.csv").read_text()
+    assert text.endswith("\n")
+    rows = list(csv.DictReader(text.splitlines()))
+    assert len(rows) >= 1 and all(len(x) == len(rows[0]) and None not in x.values()
+                                  for x in rows)
+    s = json.loads((disk / "o" / "summary.json").read_text())
+    assert s["status"] == "stopped" and s["stop"]["kind"] == "output-error"
+    assert not list((disk / "o").glob(".*.tmp"))
+    assert not files_under(r.cwd)      # nothing written anywhere else
+
+
+def test_output_folder_that_disappears(tmp_path):
+    p, cwd = start(tmp_path, [SCENE1] + LONG)
+    wait_rows(cwd / "out" / "energy.csv", 20, p)
+    shutil.rmtree(cwd / "out")
+    r = finish(p, cwd)
+    check(r, 3, ("disappeared", "created again"), "stopped", "output-error")
+    rows, s = r.rows(), r.summary()
+    assert len(rows) > 20 and float(rows[-1]["t"]) == pytest.approx(s["final"]["t"])
+    assert (cwd / "out" / "surface_last.vtu").exists()
+
+
+# -- the same under mpirun -n 2 ------------------------------------------------------------------
+@pytest.mark.parametrize("case", [c for c in BAD if c.id in (
+    "unknown-key-suggests", "out-is-a-file", "out-holds-a-previous-run", "petsc-unknown-type",
+    "single-dash-out", "not-periodic-initial-field", "huge-cell-count")], ids=lambda c: c.id)
+def test_bad_input_under_mpirun(case, tmp_path):
+    r = run(tmp_path, case.args, module=case.module, out=case.out, before=case.before, nproc=2)
+    check(r, case.code, case.words, case.status, case.stop, mpi=True,
+          allow_outside=case.allow_outside + (("out",) if case.id == "out-is-a-file" else ()))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_signal_to_mpirun_stops_both_ranks_cleanly(sig, tmp_path):
+    p, cwd = start(tmp_path, [SCENE1] + LONG, nproc=2)
+    wait_rows(cwd / "out" / "energy.csv", 20, p)
+    p.send_signal(sig)     # mpirun forwards SIGTERM to the ranks, SIGKILL ~1 s later
+    try:
+        p.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        raise AssertionError("mpirun did not stop")
+    s = json.loads((cwd / "out" / "summary.json").read_text())
+    assert s["status"] == "stopped" and s["stop"]["kind"] in ("signal", "killed"), s["stop"]
+    text = (cwd / "out" / "energy.csv").read_text()
+    assert text.endswith("\n")
+    rows = list(csv.DictReader(text.splitlines()))
+    assert len(rows) > 20
+    assert not list((cwd / "out").glob(".*.tmp"))
+    assert not [f for f in files_under(cwd) if (cwd / "out") not in f.parents]
+
+
+def test_batch_member_name_under_mpirun(tmp_path):
+    r = run(tmp_path, ["s.toml"], module="run.batch", out="a/bo", nproc=2,
+            before=lambda cwd: sweep(cwd, '[[member]]\nname = "../../x"\n'))
+    check(r, 2, ("member name",), out="a/bo", mpi=True, allow_outside=("s.toml",))
+    assert not (r.cwd / "a").exists()
