@@ -22,7 +22,8 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -57,6 +58,16 @@ def mpirun():
 
 def files_under(d: Path) -> set[Path]:
     return {p for p in d.rglob("*") if p.is_file()}
+
+
+def readable(d: Path):
+    """Everything in an output folder is whole: no temporary files, summary.json loads, every
+    .vtu/.pvd is complete XML (a write cut short would not parse)."""
+    assert not list(d.glob(".*.tmp"))
+    if (d / "summary.json").exists():
+        json.loads((d / "summary.json").read_text())
+    for f in list(d.glob("*.vtu")) + list(d.glob("*.pvd")):
+        ET.parse(f)
 
 
 @dataclass
@@ -402,7 +413,22 @@ def test_signal_stops_a_run_cleanly(sig, tmp_path):
     steps = [float(x["t"]) for x in rows]
     assert steps == sorted(steps) and len(set(steps)) == len(steps)
     assert (cwd / "out" / "surface_last.vtu").exists()
-    assert not list((cwd / "out").glob(".*.tmp"))
+    readable(cwd / "out")
+
+
+def test_signal_during_a_long_step_ends_it_at_once(tmp_path):
+    """A step whose Newton iteration never stops (tolerances 0, 50000 iterations: minutes per
+    attempt) is abandoned on a signal: the stepper fails the solve in progress on every rank,
+    instead of the run waiting for the step to end."""
+    p, cwd = start(tmp_path, [SCENE1] + LONG + [
+        "-gf_snes_rtol", "0", "-gf_snes_atol", "0", "-gf_snes_stol", "0", "-gf_snes_max_it",
+        "50000", "-gf_snes_linesearch_type", "basic"])
+    wait_rows(cwd / "out" / "energy.csv", 1, p)
+    time.sleep(1.0)          # inside the first step's Newton iteration
+    p.send_signal(signal.SIGTERM)
+    r = finish(p, cwd, timeout=60)
+    check(r, 143, ("SIGTERM",), "stopped", "signal")
+    assert len(r.rows()) == 1     # the step in progress was not accepted
 
 
 def test_second_sigint_during_the_final_writes(tmp_path):
@@ -418,7 +444,7 @@ def test_second_sigint_during_the_final_writes(tmp_path):
     check(r, 130, ("SIGINT",), "stopped", "signal")
     s = r.summary()
     assert s["final"]["t"] == pytest.approx(float(r.rows()[-1]["t"]))
-    assert not list((cwd / "out").glob(".*.tmp"))     # no half-written file anywhere
+    readable(cwd / "out")     # no half-written file anywhere
     for png in set(s.get("not_written", [])) & {"energy.png", "field.png"}:
         assert not (cwd / "out" / png).exists()
 
@@ -538,7 +564,7 @@ def test_full_disk_stops_cleanly_and_keeps_whole_rows(size_kb, vtk, what, tmp_pa
                                   for x in rows)
     s = json.loads((disk / "o" / "summary.json").read_text())
     assert s["status"] == "stopped" and s["stop"]["kind"] == "output-error"
-    assert not list((disk / "o").glob(".*.tmp"))
+    readable(disk / "o")
     assert not files_under(r.cwd)      # nothing written anywhere else
 
 
@@ -550,7 +576,9 @@ def test_output_folder_that_disappears(tmp_path):
     check(r, 3, ("disappeared", "created again"), "stopped", "output-error")
     rows, s = r.rows(), r.summary()
     assert len(rows) > 20 and float(rows[-1]["t"]) == pytest.approx(s["final"]["t"])
+    assert s["final"]["t"] < 5    # noticed at the next step, not at t_end = 10
     assert (cwd / "out" / "surface_last.vtu").exists()
+    readable(cwd / "out")
 
 
 # -- the same under mpirun -n 2 ------------------------------------------------------------------
@@ -579,7 +607,7 @@ def test_signal_to_mpirun_stops_both_ranks_cleanly(sig, tmp_path):
     assert text.endswith("\n")
     rows = list(csv.DictReader(text.splitlines()))
     assert len(rows) > 20
-    assert not list((cwd / "out").glob(".*.tmp"))
+    readable(cwd / "out")
     assert not [f for f in files_under(cwd) if (cwd / "out") not in f.parents]
 
 
