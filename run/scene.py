@@ -173,14 +173,14 @@ def _limits(s: dict):
             f"surface.cells = {show(s['surface']['cells'])} with discretization.degree = "
             f"{s['discretization']['degree']} asks for {unknowns:.3g} unknowns "
             f"({kind.cells(s):.3g} cells), more than limits.max_unknowns = "
-            f"{lim['max_unknowns']:.3g} (about 2.5 kB of memory per unknown with the direct "
+            f"{lim['max_unknowns']:.3g} (about 9 kB of memory per unknown with the direct "
             "solver); use fewer cells, or raise limits.max_unknowns if the machine can hold it")
     q = s["discretization"]["quadrature_degree"]
     if q > lim["max_quadrature_degree"]:
         raise InputError(
             f"discretization.quadrature_degree = {q} is above limits.max_quadrature_degree = "
-            f"{lim['max_quadrature_degree']}: compiling the flow forms takes minutes at degree "
-            "20 and grows with the number of quadrature points; raise "
+            f"{lim['max_quadrature_degree']}: a rule of degree q has about (q/2+1)^2 points per "
+            "triangle (the default 2p+2 already integrates to the discretization error); raise "
             "limits.max_quadrature_degree if you really need it")
     n = len(s["output"]["times"])
     if n > lim["max_snapshots"]:

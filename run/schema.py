@@ -175,17 +175,19 @@ SCHEMA: dict[str, dict[str, Key]] = {
                           "fold)", _nonneg),
     },
     "limits": {
-        # 3 million unknowns: a direct factorization of the flat 2D problem takes about
-        # 2.5 kB per unknown (docs/performance.md), i.e. ~8 GB of the 24 GB machines we test
-        # on; much more does not fit, and the time per step grows faster than linearly.
-        "max_unknowns": Key(int, 3_000_000, "largest number of unknowns (all blocks, all "
+        # Memory: the direct factorization needs about 9 kB per unknown on the flat 2D scene
+        # (peak RSS 0.60 GB at 60 000 unknowns, 2.2 GB at 240 000; README "Input limits"), and
+        # fill-in grows faster than linearly: a million unknowns is ~10 GB of the 24 GB
+        # machines we test on.
+        "max_unknowns": Key(int, 1_000_000, "largest number of unknowns (all blocks, all "
                             "components) a scene may ask for", _count(1, 10 ** 12)),
-        # compilation time of the flow forms grows with the number of quadrature points
-        # (~degree^2 on triangles): degree 20 already takes minutes (README, "Input limits")
-        "max_quadrature_degree": Key(int, 20, "largest discretization.quadrature_degree",
+        # The default degree 2p+2 (4 or 6) already integrates these rational integrands to the
+        # discretization error; a triangle rule of degree q has ~(q/2+1)^2 points, so q = 30 is
+        # ~40x the default's assembly cost, and q = 100000 would need 2.5e9 points per cell.
+        "max_quadrature_degree": Key(int, 30, "largest discretization.quadrature_degree",
                                      _count(1, 200)),
-        "max_snapshots": Key(int, 1000, "most snapshot times in output.times",
-                             _count(1, 10 ** 7)),
+        "max_snapshots": Key(int, 1000, "most snapshot times in output.times (each writes "
+                             "a .vtu file)", _count(1, 10 ** 7)),
         "max_steps": Key(int, 10_000_000, "most time steps of one run", _count(1, 10 ** 12)),
     },
     "petsc": {},  # free-form: options set under the solver's prefix (e.g. snes_rtol = 1e-8)

@@ -94,7 +94,7 @@ def run(tmp_path, args, module="run", out="out", nproc=1, extra_env=None, timeou
         before=None) -> Result:
     """Run an entry point in an empty working directory ``tmp_path/cwd``."""
     cwd = tmp_path / "cwd"
-    cwd.mkdir(exist_ok=True)
+    cwd.mkdir(parents=True, exist_ok=True)
     if before:
         before(cwd)
     cmd = [PY, "-m", module] + list(args) + (["--out", out] if out else [])
@@ -278,6 +278,14 @@ def test_overwrite_replaces_only_the_previous_runs_files(tmp_path):
     assert "surface_0004.vtu" not in names and "surface_last.vtu" not in names
     assert (r.cwd / "out" / "notes.txt").read_text() == "old"      # not ours: kept
     assert r.summary()["status"] == "completed"
+
+
+def test_a_raised_limit_lets_the_run_go(tmp_path):
+    args = [SCENE1, "--set", "discretization.quadrature_degree=32"] + FAST
+    check(run(tmp_path, args), 2, ("limits.max_quadrature_degree = 30",))
+    r = run(tmp_path / "b", args + ["--set", "limits.max_quadrature_degree=40"])
+    check(r, 0, status="completed")
+    assert r.summary()["quadrature_degree"] == 32
 
 
 def test_unused_petsc_option_is_reported_not_ignored(tmp_path):
