@@ -71,7 +71,7 @@ def petsc_vec(f: fem.Function):
 def _comm_of(ufl_object):
     """The communicator of the mesh a form or expression lives on."""
     try:
-        domains = ufl_object.ufl_domains() if hasattr(ufl_object, "ufl_domains") else \
+        domains = ufl_object.ufl_domains() if isinstance(ufl_object, ufl.Form) else \
             ufl.domain.extract_domains(ufl_object)
         return domains[0].ufl_cargo().comm
     except Exception:

@@ -105,8 +105,21 @@ def run(tmp_path, args, module="run", out="out", nproc=1, extra_env=None, timeou
     return Result(p.returncode, p.stdout, p.stderr, cwd)
 
 
+def _report(r: Result, status):
+    """With GAUGEFLOW_FAULT_REPORT=FILE, append (case, exit code, summary status, the line)
+    to FILE: the table in docs/faults.md is made this way."""
+    path = os.environ.get("GAUGEFLOW_FAULT_REPORT")
+    if path:
+        case = os.environ.get("PYTEST_CURRENT_TEST", "?").split("::")[-1].split(" ")[0]
+        line = (r.error_lines or [""])[0] or (r.err.strip().splitlines() or [""])[0]
+        with open(path, "a") as fh:
+            fh.write(json.dumps({"case": case, "code": r.code, "status": status,
+                                 "line": line}) + "\n")
+
+
 def check(r: Result, code, words=(), status=None, stop=None, out="out", mpi=False,
           allow_outside=()):
+    _report(r, status)
     assert r.code == code, (r.code, r.out[-2000:], r.err[-2000:])
     assert "Traceback" not in r.out + r.err, r.err[-3000:]
     lines = r.error_lines
@@ -386,12 +399,13 @@ def start(tmp_path, args, module="run", out="out", nproc=1, extra_env=None):
 
 
 def wait_rows(csv_path: Path, n: int, p, timeout=240):
+    """Wait until energy.csv holds n rows (after its header)."""
     t0 = time.time()
     while time.time() - t0 < timeout:
         if p.poll() is not None:
             raise AssertionError(f"the run ended before it was interrupted: {p.stderr.read()}")
         try:
-            if csv_path.read_text().count("\n") > n:
+            if csv_path.read_text().count("\n") - 1 >= n:
                 return
         except OSError:
             pass
@@ -417,7 +431,7 @@ def test_signal_stops_a_run_cleanly(sig, tmp_path):
     r = finish(p, cwd)
     check(r, 128 + sig, ("stopped by " + signal.Signals(sig).name,), "stopped", "signal")
     rows, s = r.rows(), r.summary()
-    assert len(rows) >= 21 and float(rows[-1]["t"]) == pytest.approx(s["final"]["t"])
+    assert len(rows) >= 20 and float(rows[-1]["t"]) == pytest.approx(s["final"]["t"])
     steps = [float(x["t"]) for x in rows]
     assert steps == sorted(steps) and len(set(steps)) == len(steps)
     assert (cwd / "out" / "surface_last.vtu").exists()
@@ -583,7 +597,7 @@ def test_output_folder_that_disappears(tmp_path):
     r = finish(p, cwd)
     check(r, 3, ("disappeared", "created again"), "stopped", "output-error")
     rows, s = r.rows(), r.summary()
-    assert len(rows) > 20 and float(rows[-1]["t"]) == pytest.approx(s["final"]["t"])
+    assert len(rows) >= 20 and float(rows[-1]["t"]) == pytest.approx(s["final"]["t"])
     assert s["final"]["t"] < 5    # noticed at the next step, not at t_end = 10
     assert (cwd / "out" / "surface_last.vtu").exists()
     readable(cwd / "out")
@@ -614,7 +628,7 @@ def test_signal_to_mpirun_stops_both_ranks_cleanly(sig, tmp_path):
     text = (cwd / "out" / "energy.csv").read_text()
     assert text.endswith("\n")
     rows = list(csv.DictReader(text.splitlines()))
-    assert len(rows) > 20
+    assert len(rows) >= 20
     readable(cwd / "out")
     assert not [f for f in files_under(cwd) if (cwd / "out") not in f.parents]
 

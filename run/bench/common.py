@@ -30,8 +30,10 @@ def run(sc: dict, out: Path, on_snapshot=None, comm=MPI.COMM_WORLD):
     t0 = time.perf_counter()
     try:
         r.execute()
-    except RunStopped:
-        pass
+    except RunStopped as stop:
+        if stop.kind == "signal":
+            raise          # Ctrl-C / SIGTERM stops the whole benchmark, not one case
+
     r.bench_wall = time.perf_counter() - t0
     return r
 

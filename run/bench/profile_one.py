@@ -2,30 +2,30 @@
 "PROFILE {json}" on rank 0). --cells 0 means the shipped 2D scene's own mesh."""
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
 
-from run._bootstrap import ensure_system_python, init_petsc, split_petsc_args
+from run._bootstrap import ensure_system_python, split_petsc_args
+from run import cli
 
 
-def main(argv=None):
-    argv = sys.argv[1:] if argv is None else argv
+def _main(ctx, argv):
     ours, petsc = split_petsc_args(argv, {"--cells", "--steps", "--dt", "--t-end", "--set"})
-    ap = argparse.ArgumentParser()
+    ap = cli.ArgumentParser(prog="python3 -m run.bench.profile_one")
     ap.add_argument("--cells", type=int, required=True)
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--dt", type=float, default=1e-4)
     ap.add_argument("--t-end", type=float, default=None)
     ap.add_argument("--set", action="append", default=[])
     a = ap.parse_args(ours)
-    init_petsc("gaugeflow-profile", petsc)
+    from run.__main__ import start_petsc
+    start_petsc("gaugeflow-profile", petsc)
     from mpi4py import MPI
     from petsc4py import PETSc
     PETSc.Log.begin()
     from run.bench.common import run, scene
-    comm = MPI.COMM_WORLD
+    comm = ctx.comm = MPI.COMM_WORLD
     ov = []
     if a.cells:
         ov.append(f"surface.cells=[{a.cells}, {a.cells}]")
@@ -63,6 +63,12 @@ def main(argv=None):
     return 0
 
 
+def main(argv=None):
+    script = argv is None
+    argv = sys.argv[1:] if argv is None else list(argv)
+    return cli.guarded(lambda ctx: _main(ctx, argv), prog="gaugeflow profile", script=script)
+
+
 if __name__ == "__main__":
     ensure_system_python("run.bench.profile_one")
-    sys.exit(main())
+    cli.exit_after(main())
