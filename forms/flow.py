@@ -1,32 +1,74 @@
-r"""The L2-gradient flow of a surface energy with a tangential vector field, as one DAE.
+r"""The L2-gradient flow of a surface energy with a tangential field, as one DAE.
 
-State y = (u, q, mu): displacement (X = Y + u), Cartesian field components, and the molecular
-field mu ~ dE/dq carried as an unknown (so the injected gauge term needs first derivatives
-only). With ydot = d/dt y at a fixed reference point (so P d/dt q is the material derivative
-qdot), the flow eq:L2flow, V = -lambda dE/dX, D_t q = -lambda dE/dq, with the total variation
-eq:L2Grad_weak reads, for all test functions (W, r, s),
+State y = (u, q, mu, aux...): displacement (X = Y + u), Cartesian field components, the
+molecular field mu ~ dE/dq carried as an unknown (so the injected gauge term needs first
+derivatives only), and the auxiliary unknowns that carry curvature (forms.auxiliary). Only the
+blocks a model calls for exist: a fixed surface has no u, a purely geometric flow no q and mu,
+a flat scene no curvature unknowns. With ydot = d/dt y at a fixed reference point, the flow
+eq:L2flow, V = -lambda dE/dX, D_t q = -lambda dE/dq, with the total variation eq:L2Grad_weak
+reads, for all test functions (W, r, s, z...),
 
-    F_u = <V, W> + lambda ( dE/dX|_partial[W] + <mu, Psi[X, W] q> )
-    F_q = <P qdot - Phi[X, V] q + lambda mu, r>
-    F_mu = <mu, s> - dE/dq[s]
+    F_u  = <V, W>_M + lambda ( dL/dX|_partial[W] + <mu, Psi[X, W] q> )
+    F_q  = <qdot - Phi[X, V] q + lambda P_h mu + (q . d/dt n^) n^, r>
+    F_mu = <mu, s> - dL/dq[s]
+    F_b  = dL/db[z]                                  (each auxiliary block b: algebraic)
 
-with V = udot and all inner products over the current surface S. F(t, y, ydot) = 0 is the
-implicit form of PETSc TS. Testing with W = V, r = mu and using F_mu gives the semi-discrete
-energy law (eq:dissipation)
+with L the Lagrangian (the energy plus the auxiliary constraints, forms.energies/auxiliary),
+V = udot, all inner products over the current surface S, and the metric
+<V, W>_M = <V, W> (flow.motion = "full") or <V, W> + beta <P V, P W> ("normal": tangential
+velocities are penalized away, the model of Nitschke-Reuther-Voigt 2020). P_h q is the
+material derivative's tangential part; the term (q . d/dt n^) n^ turns the Cartesian rate into
+the one that keeps q tangential (d/dt (q . n^) = 0), so D_t q = P_h qdot - Phi q as in
+eq:time_derivatives_vector. On flat in-plane scenes P_h = I and that term vanishes.
 
-    dE/dt = -|V|^2/lambda - lambda |mu|^2 + <mu, (Phi - Psi)[X, V] q>.
+Testing with W = V, r = mu and using F_mu and F_b gives the semi-discrete energy law
+(eq:dissipation)
 
-Terms whose operator is zero (material gauge, material time derivative) are not built.
+    dE/dt = -<V, V>_M/lambda - lambda |P_h mu|^2 + <mu, (Phi - Psi)[X, V] q>
+            - <q . d/dt n^, n^ . mu>,
+
+the last term a discretization defect (mu is tangential only up to the projection error of
+continuous fields; zero on flat scenes) that is measured and reported. Terms whose operator is
+zero (material gauge, material time derivative) are not built.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field as dc_field
 
 import ufl
 
 from gauges import vector as vgauges
+from . import auxiliary
 from .geometry import SurfaceGeometry
 from .variations import Blocks, partial
+
+MOTIONS = ("full", "normal", "none")
+
+
+@dataclass
+class FlowModel:
+    """What a scene calls for, in the terms the forms are built from (run.compose)."""
+
+    energy: object
+    gauge: object = None                # None without a field
+    time_derivative: object = None
+    motion: str = "full"
+    field: bool = True
+    m: int = 2                          # ambient dimension of u, q, mu
+    normal_penalty: float = 1e4         # beta of the "normal" metric
+    fixed_normal: object = None         # n_h on a fixed curved surface (a Function)
+    aux: list = dc_field(default_factory=list)
+
+    def block_list(self):
+        out = []
+        if self.motion != "none":
+            out.append(("u", self.m, "displacement X - Y"))
+        if self.field:
+            out += [("q", self.m, "field (Cartesian components)"),
+                    ("mu", self.m, "molecular field ~ dE/dq")]
+        for a in self.aux:
+            out += a.blocks(self.m)
+        return out
 
 
 @dataclass
@@ -39,6 +81,10 @@ class FlowForms:
     energy: ufl.Form                # E[X, q]
     energy_terms: dict              # name -> form
     active: list                    # human-readable list of the terms in F
+    lagrangian: ufl.Form = None     # L (= energy where nothing is eliminated)
+    parts: dict = None              # block name -> UFL vector of y
+    rates: dict = None              # block name -> UFL vector of ydot
+    model: FlowModel = None
 
 
 def split_state(y, blocks: Blocks):
@@ -46,68 +92,140 @@ def split_state(y, blocks: Blocks):
     return b["u"], b["q"], b["mu"]
 
 
-def flow_forms(mesh, chart, energy, gauge, time_derivative, y, ydot, v, mobility,
+def metric(model: FlowModel, geo, V, W):
+    """<V, W>_M per unit area: the L2 metric of the velocity, or with the tangential part
+    penalized (flow.motion = "normal")."""
+    M = ufl.inner(V, W)
+    if model.motion == "normal":
+        M = M + model.normal_penalty * ufl.inner(geo.P * V, geo.P * W)
+    return M
+
+
+def normal_rate(geo, parts, rates):
+    """d/dt n_h (None on a fixed surface)."""
+    if "nh" not in rates:
+        return None
+    return rates["nh"]
+
+
+def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
                quadrature_degree: int) -> FlowForms:
-    """Residual of the gradient flow for a vector field (see module docstring)."""
-    m = chart.m
-    blocks = Blocks([("u", m), ("q", m), ("mu", m)])
-    u, q, mu = split_state(y, blocks)
-    udot, qdot, _ = split_state(ydot, blocks)
-    W, r, s = split_state(v, blocks)
-    geo = SurfaceGeometry(mesh, chart, u, quadrature_degree)
+    """Residual of the gradient flow (see module docstring)."""
+    names = model.block_list()
+    blocks = Blocks([(n, k) for n, k, _ in names])
+    parts, rates, tests = blocks.split(y), blocks.split(ydot), blocks.split(v)
+    u = parts.get("u")
+    q = parts.get("q")
+    nh = parts.get("nh", model.fixed_normal)
+    geo = SurfaceGeometry(mesh, chart, u, quadrature_degree,
+                          normal_field=nh if chart.m - chart.surface_dim > 0 else None)
+    geo.aux = {"H": parts.get("H")}
     dA = geo.dA
     lam = mobility
+    energy = model.energy
 
     E = energy.form(geo, q)
     active = [f"energy {d}" for d in energy.describe()]
+    extra = [a.lagrangian(geo, parts) for a in model.aux]
+    extra = [x for x in extra if x is not None]
+    if extra or energy.eliminates:
+        L = energy.lagrangian_form(geo, q)
+        for x in extra:
+            L = L + x
+    else:
+        L = E
 
-    # lambda dE/dX|_partial[W] - dE/dq[s], both from ufl.derivative.
-    F = lam * partial(E, y, blocks, u=W) - partial(E, y, blocks, q=s)
-    F += ufl.inner(udot, W) * dA
-    active.append("<V, W> (L2 metric on S for the surface velocity)")
+    # The residual by the block its test function belongs to (the Jacobian of a curved
+    # problem is compiled block by block: one kernel for all of it is too big for the C
+    # compiler); F itself is their sum, in the order of the terms below.
+    by_block = {}
 
-    inj = vgauges.injected_gauge_term(gauge, geo, mu, q, W)
-    if inj is not None:
-        F += lam * inj * dA
-        active.append(f"gauge term lambda <mu, Psi[W] q>, Psi of the {gauge.label}")
+    def add(block, term):
+        by_block[block] = term if block not in by_block else by_block[block] + term
+        return term
 
-    Dq = geo.tangential(qdot)
-    conv = vgauges.convective_term(time_derivative, geo, q, udot)
-    if conv is not None:
-        Dq = Dq - conv
-        active.append(f"-Phi[V] q of the {time_derivative.label}")
-    F += ufl.inner(Dq + lam * mu, r) * dA
-    F += ufl.inner(mu, s) * dA
-    active.append("<D_t q + lambda mu, r>, <mu, s> - dE/dq[s] (mixed molecular field)")
-    return FlowForms(geo=geo, blocks=blocks, F=F, energy=E,
-                     energy_terms=energy.term_forms(geo, q), active=active)
+    # lambda dL/dX|_partial[W] - dL/dq[s], both from ufl.derivative.
+    F = None
+    if u is not None:
+        F = add("u", lam * partial(L, y, blocks, u=tests["u"]))
+    if q is not None:
+        t = add("mu", -partial(L, y, blocks, q=tests["mu"]))
+        F = t if F is None else F + t
+    if u is not None:
+        F += add("u", metric(model, geo, rates["u"], tests["u"]) * dA)
+        active.append("<V, W> (L2 metric on S for the surface velocity)" if model.motion == "full"
+                      else f"<V, W> + {model.normal_penalty:g} <P V, P W> (normal motion: "
+                      "tangential velocity penalized)")
+    if q is not None:
+        mu = parts["mu"]
+        r, s = tests["q"], tests["mu"]
+        if u is not None:
+            inj = vgauges.injected_gauge_term(model.gauge, geo, mu, q, tests["u"])
+            if inj is not None:
+                F += add("u", lam * inj * dA)
+                active.append(f"gauge term lambda <mu, Psi[W] q>, Psi of the {model.gauge.label}")
+        Dq = geo.tangential(rates["q"]) if geo.codim == 0 else rates["q"]
+        if u is not None:
+            conv = vgauges.convective_term(model.time_derivative, geo, q, rates["u"])
+            if conv is not None:
+                Dq = Dq - conv
+                active.append(f"-Phi[V] q of the {model.time_derivative.label}")
+        ndot = normal_rate(geo, parts, rates)
+        if ndot is not None:
+            Dq = Dq + ufl.dot(q, ndot) * geo.n_field
+            active.append("(q . d/dt n_h) n_h (keeps q tangential as the surface turns)")
+        mu_t = mu if geo.codim == 0 else geo.P_field * mu
+        F += add("q", ufl.inner(Dq + lam * mu_t, r) * dA)
+        F += add("mu", ufl.inner(mu, s) * dA)
+        active.append("<D_t q + lambda mu, r>, <mu, s> - dE/dq[s] (mixed molecular field)")
+    for n, _, desc in names:
+        if n in ("u", "q", "mu"):
+            continue
+        F += add(n, partial(L, y, blocks, **{n: tests[n]}))
+        active.append(f"algebraic: dL/d{n} = 0 ({desc})")
+    out = FlowForms(geo=geo, blocks=blocks, F=F, energy=E,
+                    energy_terms=energy.term_forms(geo, q), active=active, lagrangian=L,
+                    parts=parts, rates=rates, model=model)
+    out.by_block = by_block
+    return out
 
 
-def velocity_functional(flow: FlowForms, energy, gauge, y, W, mobility):
-    r"""-lambda ( dE/dX|_partial[W] + <mu, Psi[W] q> ): the right-hand side of <V, W> for the
-    semi-discrete velocity V = -lambda grad_L2 E at the state y (W a test function of the
+def velocity_functional(flow: FlowForms, W, mobility, y):
+    r"""-lambda ( dL/dX|_partial[W] + <mu, Psi[W] q> ): the right-hand side of <V, W>_M for
+    the semi-discrete velocity V = -lambda grad_L2 E at the state y (W a test function of the
     displacement space)."""
-    geo = flow.geo
-    u, q, mu = split_state(y, flow.blocks)
-    L = -mobility * partial(flow.energy, y, flow.blocks, u=W)
-    inj = vgauges.injected_gauge_term(gauge, geo, mu, q, W)
-    if inj is not None:
-        L += -mobility * inj * geo.dA
+    geo, parts, model = flow.geo, flow.parts, flow.model
+    L = -mobility * partial(flow.lagrangian, y, flow.blocks, u=W)
+    if "q" in parts:
+        inj = vgauges.injected_gauge_term(model.gauge, geo, parts["mu"], parts["q"], W)
+        if inj is not None:
+            L += -mobility * inj * geo.dA
     return L
 
 
-def energy_rate_terms(flow: FlowForms, gauge, time_derivative, y, V, mobility):
-    r"""Forms of the energy law at a state y with surface velocity V (a Function):
+def energy_rate_terms(flow: FlowForms, V, ndot=None):
+    r"""Forms of the energy law at a state with surface velocity V (a Function, or None on a
+    fixed surface) and normal-field rate ``ndot`` (d/dt n_h, a Function, or None):
 
-    ``V2``  = ||V||^2, ``mu2`` = ||mu||^2,
+    ``V2``  = <V, V>_M, ``mu2`` = ||P_h mu||^2,
     ``extra`` = <mu, (Phi - Psi)[X, V] q>  (None for consistent pairs),
+    ``tangency`` = -<q . d/dt n^, n^ . mu> (None where there is no normal field rate),
     so that dissipation = V2/lambda + lambda mu2 and the predicted rate is
-    -dissipation + extra (eq:dissipation).
+    -dissipation + extra + tangency (eq:dissipation).
     """
-    geo = flow.geo
-    u, q, mu = split_state(y, flow.blocks)
-    out = {"V2": ufl.inner(V, V) * geo.dA, "mu2": ufl.inner(mu, mu) * geo.dA, "extra": None}
-    M = vgauges.rate_mismatch_operator(gauge, time_derivative, geo, V)
-    if M is not None:
-        out["extra"] = ufl.inner(mu, M * q) * geo.dA
+    geo, parts, model = flow.geo, flow.parts, flow.model
+    out = {"V2": None, "mu2": None, "extra": None, "tangency": None}
+    if V is not None:
+        out["V2"] = metric(model, geo, V, V) * geo.dA
+    if "q" not in parts:
+        return out
+    q, mu = parts["q"], parts["mu"]
+    mu_t = mu if geo.codim == 0 else geo.P_field * mu
+    out["mu2"] = ufl.inner(mu_t, mu_t) * geo.dA
+    if V is not None:
+        M = vgauges.rate_mismatch_operator(model.gauge, model.time_derivative, geo, V)
+        if M is not None:
+            out["extra"] = ufl.inner(mu, M * q) * geo.dA
+    if ndot is not None and "nh" in parts:
+        out["tangency"] = -ufl.dot(q, ndot) * ufl.dot(geo.n_field, mu) * geo.dA
     return out

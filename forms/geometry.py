@@ -85,14 +85,20 @@ class SurfaceGeometry:
     Cartesian field components held fixed).
     """
 
-    def __init__(self, mesh, chart: Chart, u, quadrature_degree: int):
+    def __init__(self, mesh, chart: Chart, u, quadrature_degree: int, normal_field=None):
+        """``u`` is the displacement (None: a fixed surface, X = Y). ``normal_field`` is a
+        continuous approximation n_h of the normal (a Function or block of the state): the
+        tangent space of the *fields* is then its orthogonal complement, P_h = I - n^ n^
+        with n^ = n_h/|n_h|, so that they can be differentiated across cells (the cell
+        normal jumps between cells; forms.normals)."""
         self.mesh = mesh
         self.chart = chart
         self.u = u
         self.m = chart.m
         self.dim = chart.surface_dim
-        if u.ufl_shape != (self.m,):
+        if u is not None and u.ufl_shape != (self.m,):
             raise ValueError(f"displacement has shape {u.ufl_shape}, chart expects ({self.m},)")
+        self.normal_field = normal_field
         self.J_mesh = ufl.Jacobian(mesh)
         self.quadrature_degree = int(quadrature_degree)
         self.dx = ufl.Measure("dx", domain=mesh,
@@ -101,7 +107,7 @@ class SurfaceGeometry:
         JtJ = self.J_mesh.T * self.J_mesh
         self._dxi_factor = 1.0 / ufl.sqrt(ufl.det(JtJ))
         self.Y_xi = _columns(chart.fixed, chart.J)
-        self.X_xi = self.d_xi(u, base=chart.J)
+        self.X_xi = self.Y_xi if u is None else self.d_xi(u, base=chart.J)
         self.g = self.X_xi.T * self.X_xi
         self.det_g = ufl.det(self.g)
         self.g_inv = ufl.inv(self.g)
@@ -135,6 +141,45 @@ class SurfaceGeometry:
         gY = self.Y_xi.T * self.Y_xi
         return self.chart.weight * ufl.sqrt(ufl.det(gY)) * self._dxi_factor
 
+    # -- position, normal, enclosed volume -------------------------------------------------------
+    @property
+    def X(self):
+        """Current position X = Y + u (closed surfaces: Y is the mesh's own coordinate)."""
+        Y = ufl.SpatialCoordinate(self.mesh)
+        return Y if self.u is None else Y + self.u
+
+    @property
+    def n(self):
+        """Cell normal X_1 x X_2 / |X_1 x X_2| (outward for the oriented closed meshes)."""
+        if not (self.m == 3 and self.dim == 2):
+            raise NotImplementedError("normals are built for surfaces in R^3")
+        c = ufl.cross(self.X_xi[:, 0], self.X_xi[:, 1])
+        return c / ufl.sqrt(ufl.dot(c, c))
+
+    @property
+    def volume_density(self):
+        """X.n/3 per unit area: its integral is the enclosed volume (divergence theorem)."""
+        return ufl.dot(self.X, self.n) / 3.0
+
+    @property
+    def normal_measure(self):
+        """n dmu/dx = (X_1 x X_2) w / |J_mesh|: the vector area element. Polynomial in X_xi
+        (the sqrt(det g) of n and of dmu cancel), which keeps derivatives of forms with
+        n dmu small."""
+        c = ufl.cross(self.X_xi[:, 0], self.X_xi[:, 1])
+        return self.chart.weight * self._dxi_factor * c
+
+    def vector_integral(self, v):
+        r"""\int_S v . n dmu as a form, through normal_measure."""
+        return ufl.dot(v, self.normal_measure) * self.dx
+
+    # -- surface gradients through the metric ---------------------------------------------------
+    def gradient_inner(self, A_xi, B_xi):
+        r"""<grad_S a, grad_S b> = tr(a_xi g^{-1} b_xi^T) for reference derivatives a_xi, b_xi
+        (X_xi^T X_xi = g removes the X_xi^T of grad_S a = a_xi g^{-1} X_xi^T): the same value
+        with far smaller expressions (and derivatives, and generated code)."""
+        return ufl.inner(A_xi * self.g_inv, B_xi)
+
     # -- tangent space --------------------------------------------------------------------------
     @property
     def P(self):
@@ -143,19 +188,51 @@ class SurfaceGeometry:
             return ufl.Identity(self.m)
         return self.X_xi * self.g_inv * self.X_xi.T
 
+    @property
+    def n_field(self):
+        """n_h, the continuous normal of the fields' tangent space. It is used as it is, not
+        normalized: |n_h| = 1 + O(h^2) for the L2 projection of unit normals, and the forms
+        stay polynomial in n_h, which keeps their derivatives (and the generated code) small:
+        with n_h/|n_h| the Jacobian of the full flow was a 6 MB C kernel that took 25 min to
+        compile."""
+        return self.normal_field
+
+    @property
+    def P_field(self):
+        """Projection onto the fields' tangent space: P_h = I - n_h n_h with the continuous
+        normal field (a projector up to O(h^2)), else the cell's P."""
+        if self.normal_field is None:
+            return self.P
+        n = self.n_field
+        return ufl.Identity(self.m) - ufl.outer(n, n)
+
     def tangential(self, v):
-        return v if self.codim == 0 else self.P * v
+        """The tangential part of a field (P_h v; v itself on flat in-plane scenes)."""
+        return v if self.codim == 0 else self.P_field * v
 
     def grad_S(self, f):
         r"""Surface derivative of a field with Cartesian components: f_xi g^{-1} X_xi^T."""
         return self.d_xi(f) * self.g_inv * self.X_xi.T
 
     def G(self, W):
-        """G[X, W] = Pi_{T^2 S}(grad_{R^3} W) (tab:gradients_of_W)."""
-        return self.tangential_left(self.grad_S(W))
+        """G[X, W] = Pi_{T^2 S}(grad_{R^3} W) (tab:gradients_of_W); with a continuous normal
+        field projected on both sides onto the fields' tangent space."""
+        G = self.tangential_left(self.grad_S(W))
+        return G if self.normal_field is None else G * self.P_field
 
     def tangential_left(self, T):
-        return T if self.codim == 0 else self.P * T
+        return T if self.codim == 0 else self.P_field * T
+
+    def tangential_both(self, T):
+        """P_h T P_h: the tangential 2-tensor part of a 3x3 tensor."""
+        return T if self.codim == 0 else self.P_field * T * self.P_field
+
+    def shape_operator(self):
+        """II_h = -P_h grad_S(n_h) P_h from the continuous normal field (first derivatives of
+        n_h only, which FFCx 0.5 compiles on manifold meshes)."""
+        if self.normal_field is None:
+            raise ValueError("the shape operator needs a continuous normal field")
+        return -self.tangential_both(self.grad_S(self.n_field))
 
     def S(self, W):
         return ufl.sym(self.G(W))

@@ -124,7 +124,9 @@ def state_checks(run) -> list:
     """The state checks a scene calls for (the symbol only for inconsistent pairs)."""
     f = run.scene["flow"]
     checks = [StepSize(run), StateIsSound(run), MaxSteps(run)]
-    if f["check_well_posed"] and f["gauge"] != f["time_derivative"]:
+    # the principal-symbol check is derived for the flat in-plane flow (run/stability.py)
+    if f["check_well_posed"] and f["gauge"] != f["time_derivative"] and \
+            run.problem.has("q") and run.problem.geo.codim == 0 and run.problem.has("u"):
         checks.append(WellPosed(run))
     return checks
 

@@ -20,23 +20,32 @@ if not OLD:
     import basix.ufl
 
 
-def create_mesh(comm: MPI.Comm, cells: np.ndarray, x: np.ndarray, cell_name: str, gdim: int):
-    """Distributed affine mesh from rank-0 arrays (other ranks pass nothing).
+def create_mesh(comm: MPI.Comm, cells: np.ndarray, x: np.ndarray, cell_name: str, gdim: int,
+                degree: int = 1, ghosts: bool = False):
+    """Distributed mesh from rank-0 arrays (other ranks pass nothing), with a Lagrange
+    coordinate element of ``degree`` (1: affine cells, 2: curved triangles, nodes in
+    DOLFINx's order). ``ghosts``: a layer of ghost cells (shared facets), as interior-facet
+    integrals and the vertex 1-rings of the defect detection need in parallel.
 
-    ``cells`` (num_cells, nv) int64 and ``x`` (num_points, gdim) are read on rank 0 only.
+    ``cells`` (num_cells, nodes) int64 and ``x`` (num_points, gdim) are read on rank 0 only.
     """
-    nv = {"interval": 2, "triangle": 3}[cell_name]
+    nv = {("interval", 1): 2, ("interval", 2): 3, ("triangle", 1): 3,
+          ("triangle", 2): 6}[(cell_name, degree)]
     if comm.rank != 0:
         cells = np.empty((0, nv), dtype=np.int64)
         x = np.empty((0, gdim), dtype=np.float64)
     cells = np.asarray(cells, dtype=np.int64)
     x = np.ascontiguousarray(x, dtype=np.float64)
+    kw = {}
+    if ghosts and not OLD:   # (0.5 always has shared-facet ghosts; 0.9 has none by default)
+        kw["partitioner"] = dolfinx.mesh.create_cell_partitioner(
+            dolfinx.mesh.GhostMode.shared_facet)
     if OLD:
         cell = ufl.Cell(cell_name, geometric_dimension=gdim)
-        domain = ufl.Mesh(ufl.VectorElement("Lagrange", cell, 1))
+        domain = ufl.Mesh(ufl.VectorElement("Lagrange", cell, degree))
         return dolfinx.mesh.create_mesh(comm, cells, x, domain)
-    domain = ufl.Mesh(basix.ufl.element("Lagrange", cell_name, 1, shape=(gdim,)))
-    return dolfinx.mesh.create_mesh(comm, cells, x, domain)
+    domain = ufl.Mesh(basix.ufl.element("Lagrange", cell_name, degree, shape=(gdim,)))
+    return dolfinx.mesh.create_mesh(comm, cells, x, domain, **kw)
 
 
 def element(mesh, family: str, degree: int, shape: tuple[int, ...] = ()):

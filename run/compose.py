@@ -1,52 +1,180 @@
 """From a validated scene to a discrete problem with its initial state: the surface (from the
 surface registry), the energy (only terms with a coefficient), the gauge and time derivative
-(from the gauge registry), the unknowns, and u0, q0, mu0."""
+(from the gauge registry), the unknowns the model calls for (forms.flow.FlowModel), the global
+constraints, and the initial state."""
 from __future__ import annotations
 
 import numpy as np
 from mpi4py import MPI
 
-from forms.energies import DoubleWell, FrankOseenElastic
+from forms import auxiliary
+from forms.constraints import CONSTRAINTS
+from forms.energies import (DoubleWell, Energy, ExtrinsicCurvature, FrankOseenElastic, Helfrich,
+                            SurfaceTension)
+from forms.flow import FlowModel
 from gauges.vector import GAUGES, TIME_DERIVATIVES
 from . import surfaces
 from .errors import InputError
 from .expr import Expression
-from .problem import GradientFlow
 from .tomltext import show
 
+#: beta of the "normal" metric <V, W> + beta <P V, P W> (tangential velocity ~ 1/beta)
+NORMAL_PENALTY = 1e4
 
-def build_energy(scene: dict, mesh):
-    """The total energy of the scene, its coefficients as Constants of the mesh (changing K
-    or omega does not recompile the forms)."""
-    from dolfinx import fem
-    from petsc4py import PETSc
+
+def is_flat(scene) -> bool:
+    return scene["surface"]["kind"] == "periodic-rectangle"
+
+
+def has_field(scene) -> bool:
+    return scene["field"]["kind"] != "none"
+
+
+def build_energy(scene: dict, const=float):
+    """The total energy of the scene. ``const`` makes the coefficients (fem.Constant of the
+    mesh for the forms, so changing K or omega does not recompile them; plain floats to
+    size a scene). Only terms with a coefficient are built; the extrinsic K/2 |II q|^2 only
+    on curved surfaces."""
     e = scene["energy"]
-    c = {k: fem.Constant(mesh, PETSc.ScalarType(e[k])) for k in ("K", "omega")}
-    return FrankOseenElastic(c["K"]) + DoubleWell(c["omega"])
+    terms = []
+    if has_field(scene):
+        K = const(e["K"])
+        terms.append(FrankOseenElastic(K))
+        if not is_flat(scene):
+            terms.append(ExtrinsicCurvature(K))
+        terms.append(DoubleWell(const(e["omega"])))
+    if e["kappa"] > 0:
+        terms.append(Helfrich(const(e["kappa"]), const(e["H0"]) if e["H0"] != 0 else 0.0))
+    if e["sigma"] > 0:
+        terms.append(SurfaceTension(const(e["sigma"])))
+    return Energy(terms)
+
+
+def build_model(scene: dict, energy, m: int) -> FlowModel:
+    """The unknowns and operators the scene calls for (no mesh needed: run.scene sizes a
+    scene with it before anything is allocated)."""
+    f = scene["flow"]
+    field = has_field(scene)
+    moving = f["motion"] != "none"
+    aux = []
+    if not is_flat(scene):
+        needs = energy.needs
+        if "normal_field" in needs:
+            aux.append(auxiliary.ProjectedNormal(moving))
+        if "mean_curvature" in needs:
+            aux.append(auxiliary.MeanCurvatureVector())
+    return FlowModel(energy=energy, gauge=GAUGES[f["gauge"]] if field else None,
+                     time_derivative=TIME_DERIVATIVES[f["time_derivative"]] if field else None,
+                     motion=f["motion"], field=field, m=m, normal_penalty=NORMAL_PENALTY,
+                     aux=aux)
+
+
+def unknowns_per_node(scene: dict) -> int:
+    """Components of the state per Lagrange node (for the input limits)."""
+    m = 2 if is_flat(scene) else 3
+    return sum(k for _, k, _ in build_model(scene, build_energy(scene), m).block_list())
+
+
+def fixed_normal(surface, degree: int, scene):
+    """n_h on a fixed surface: the L2 projection of the cell normal, computed once."""
+    import ufl
+    from dolfinx import fem
+    import dolfinx.fem.petsc as fem_petsc
+    from forms.geometry import SurfaceGeometry
+    from . import compat
+    mesh = surface.mesh
+    V = compat.function_space(mesh, compat.element(mesh, "Lagrange", degree, shape=(3,)))
+    geo = SurfaceGeometry(mesh, surface.chart, None, _qdeg(scene))
+    z, w = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a, L = auxiliary.ProjectedNormal.projection_forms(geo, z, w)   # <n_h, w> = <n, w>
+    A = fem_petsc.assemble_matrix(compat.compile_form(a))
+    A.assemble()
+    b = fem_petsc.assemble_vector(compat.compile_form(L))
+    from petsc4py import PETSc
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    nh = fem.Function(V, name="n_h")
+    ksp = PETSc.KSP().create(mesh.comm)
+    ksp.setOperators(A)
+    ksp.setType("cg")
+    ksp.getPC().setType("jacobi")
+    ksp.setTolerances(rtol=1e-12, atol=1e-14, max_it=2000)
+    ksp.solve(b, compat.petsc_vec(nh))
+    nh.x.scatter_forward()
+    return nh
+
+
+def _qdeg(scene):
+    d = scene["discretization"]
+    return d["quadrature_degree"] or 2 * d["degree"] + 2
 
 
 def build_problem(scene: dict, comm=MPI.COMM_WORLD, petsc_prefix: str = "gf_"):
+    from dolfinx import fem
+    from petsc4py import PETSc
+    from .problem import GradientFlow
     s, d, f = scene["surface"], scene["discretization"], scene["flow"]
     surface = surfaces.SURFACES[s["kind"]].build(comm, scene)
-    energy = build_energy(scene, surface.mesh)
-    qdeg = d["quadrature_degree"] or 2 * d["degree"] + 2
-    return GradientFlow(surface, energy, GAUGES[f["gauge"]],
-                        TIME_DERIVATIVES[f["time_derivative"]], d["degree"], qdeg,
-                        f["mobility"], petsc_options=scene.get("petsc"), prefix=petsc_prefix,
-                        reuse_preconditioner=scene["solver"]["reuse_preconditioner"])
+    energy = build_energy(scene, lambda v: fem.Constant(surface.mesh, PETSc.ScalarType(v)))
+    model = build_model(scene, energy, surface.chart.m)
+    if any(isinstance(a, auxiliary.ProjectedNormal) and not a.moving for a in model.aux):
+        model.aux = [a for a in model.aux if not isinstance(a, auxiliary.ProjectedNormal)]
+        model.fixed_normal = fixed_normal(surface, d["degree"], scene)
+    c = scene["constraints"]
+    constraints = [CONSTRAINTS[k](c["stiffness"]) for k in ("area", "volume") if c[k]]
+    return GradientFlow(surface, model, d["degree"], _qdeg(scene), f["mobility"],
+                        petsc_options=scene.get("petsc"), prefix=petsc_prefix,
+                        reuse_preconditioner=scene["solver"]["reuse_preconditioner"],
+                        constraints=constraints)
 
 
-def set_initial_state(problem: GradientFlow, scene: dict):
-    """u0, q0 from the scene's expressions, mu0 = projection of dE/dq (a consistent DAE
-    start). Non-periodic, non-finite or tangling initial data are InputErrors."""
+def _splitmix(x: np.ndarray) -> np.ndarray:
+    """A 64-bit integer hash (splitmix64), vectorized."""
+    x = (x + np.uint64(0x9E3779B97F4A7C15)) & np.uint64(0xFFFFFFFFFFFFFFFF)
+    x = ((x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)) & np.uint64(0xFFFFFFFFFFFFFFFF)
+    x = ((x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)) & np.uint64(0xFFFFFFFFFFFFFFFF)
+    return x ^ (x >> np.uint64(31))
+
+
+def point_noise(points: np.ndarray, seed: int, ncomp: int) -> np.ndarray:
+    """Uniform random numbers in [-1, 1] per point and component, a function of the point's
+    coordinates and the seed only: the same on every number of ranks and dof numbering."""
+    key = np.round(np.asarray(points, float) * 1e9).astype(np.int64).view(np.uint64)
+    h = _splitmix(np.full(len(points), np.uint64(seed & 0xFFFFFFFFFFFFFFFF)))
+    for k in range(key.shape[1]):
+        h = _splitmix(h ^ key[:, k])
+    out = np.empty((len(points), ncomp))
+    for c in range(ncomp):
+        h = _splitmix(h + np.uint64(c + 1))
+        out[:, c] = (h >> np.uint64(11)).astype(np.float64) / float(1 << 53) * 2.0 - 1.0
+    return out
+
+
+def _expr_fn(exprs, flat, Lx=1.0, Ly=1.0):
+    if flat:
+        return lambda p: np.column_stack([e(p[:, 0], p[:, 1], Lx, Ly) for e in exprs])
+    return lambda p: np.column_stack([e(p[:, 0], p[:, 1], z=p[:, 2]) for e in exprs])
+
+
+def set_initial_state(problem, scene: dict):
+    """u0, q0 from the scene's expressions (q0 projected onto the tangent space and perturbed
+    by field.noise), then every algebraic block consistently (run.problem.consistent_start).
+    Non-periodic, non-finite or tangling initial data are InputErrors."""
+    flat = is_flat(scene)
     Lx, Ly = scene["surface"]["size"]
-    for block, key in (("u", ("surface", "displacement")), ("q", ("field", "initial"))):
+    items = []
+    if problem.has("u"):
+        items.append(("u", ("surface", "displacement")))
+    if problem.has("q"):
+        items.append(("q", ("field", "initial")))
+    for block, key in items:
+        if block == "q" and problem.has("nh"):
+            problem.project_normal()      # the field's tangent space comes from the surface
         given = scene[key[0]][key[1]]
-        exprs = [Expression(e) for e in given]
-
-        def fn(p, exprs=exprs):
-            return np.column_stack([e(p[:, 0], p[:, 1], Lx, Ly) for e in exprs])
-
+        fn = _expr_fn([Expression(e) for e in given], flat, Lx, Ly)
+        if block == "q" and scene["field"]["noise"] > 0:
+            base, amp, seed = fn, scene["field"]["noise"], scene["field"]["seed"]
+            fn = lambda p, base=base: base(p) + amp * point_noise(p, seed, p.shape[1] if flat  # noqa
+                                                                  else 3)[:, :problem.m]
         name = ".".join(key)
         with np.errstate(all="ignore"):   # non-finite values are reported below, in words
             mismatch = problem.set_block_from_points(block, fn)
@@ -58,8 +186,17 @@ def set_initial_state(problem: GradientFlow, scene: dict):
             raise InputError(f"{name} = {show(given)} is not periodic on the "
                              f"{Lx:g} x {Ly:g} rectangle (values differ by {mismatch:.3g} "
                              "across the identified sides)")
+        if block == "q" and not flat:
+            problem.tangential_projection("q")
+            qn = problem.comm.allreduce(float(np.max(np.linalg.norm(problem.block("q"), axis=1),
+                                                     initial=0.0)), op=MPI.MAX)
+            if qn == 0.0:
+                raise InputError(f"field.initial = {show(given)} has no tangential part on "
+                                 "this surface (it is zero or normal everywhere)")
     omin, where = problem.orientation_min()
     if omin <= 0:
+        at = ", ".join(f"{w:.3g}" for w in where)
         raise InputError(f"surface.displacement folds the initial surface: det(dX/dY) = "
-                         f"{omin:.3g} near (y1, y2) = ({where[0]:.3g}, {where[1]:.3g})")
-    problem.project_mu()
+                         f"{omin:.3g} near ({at})")
+    problem.consistent_start()
+    problem.set_constraint_targets()

@@ -38,7 +38,7 @@ def _quiet_echo(echo):
         if not state["ok"]:
             return
         try:
-            echo(*a, **k)
+            echo(*a, **k, flush=True)      # batch logs are files: show progress as it comes
         except (BrokenPipeError, OSError):
             state["ok"] = False
     return out
@@ -75,7 +75,7 @@ class Run:
         path = outdir.prepare(self.out, self.comm, self.overwrite)
         self.folder = outdir.OutputFolder(path, self.rank)
         self.summary_writer = writers.Summary(self)
-        self.snapshots = writers.Snapshots(self)
+        self.snapshots = writers.snapshots_for(self)
         watchdog = Watchdog(path) if self.rank == 0 else None
         self.summary = self.summary_writer.write()
         error = None
@@ -124,15 +124,16 @@ class Run:
         self.wall["form_compilation"] = p.compile_time
         set_initial_state(p, sc)
         info = p.describe()
-        f = sc["flow"]
-        self.echo(f"gaugeflow: {f['gauge']} gauge, {f['time_derivative']} time derivative, "
-                  f"{'1D reduction (y1-invariant)' if sc['surface']['symmetry'] == 'y1' else '2D'}"
-                  f", P{p.degree}, {info['dofs']} dofs, {self.comm.size} rank(s)")
+        self.echo(f"gaugeflow: {self._headline(p)}, P{p.degree}, {info['dofs']} dofs, "
+                  f"{self.comm.size} rank(s)")
         self.echo("  unknowns: " + "; ".join(info["unknowns"]))
         for a in info["active_terms"]:
             self.echo("  term: " + a)
         self.echo(f"  forms compiled in {p.compile_time:.2f} s")
-        columns = BASE_COLUMNS + [f"E_{t.name}" for t in p.energy] + TAIL_COLUMNS
+        columns = (BASE_COLUMNS + [f"E_{t.name}" for t in p.energy]
+                   + [f"E_{c.name}" for c in p.constraints] + TAIL_COLUMNS
+                   + (["tangency_rate"] if "tangency" in p._rates else [])
+                   + list(p.geometry_measures()))
         self.log = EnergyLog(self.folder, columns)
         tm = sc["time"]
         self.stepper = TimeStepper(p, SCHEMES[tm["scheme"]], tm["dt"], tm["adaptive"],
@@ -142,6 +143,19 @@ class Run:
         self.diagnosis = checks.Diagnosis(self)
         self.summary_writer.collect()
         self.summary = self.summary_writer.write()
+
+    def _headline(self, p) -> str:
+        sc = self.scene
+        f, s = sc["flow"], sc["surface"]
+        field = (f"{f['gauge']} gauge, {f['time_derivative']} time derivative"
+                 if p.has("q") else "no field")
+        if s["kind"] == "periodic-rectangle":
+            where = "1D reduction (y1-invariant)" if s["symmetry"] == "y1" else "2D"
+        else:
+            surf = p.surface
+            where = (f"{s['kind']} (refinement {s['refinement']}, P{surf.geometry_degree} "
+                     f"geometry, h = {surf.h:.3g}), motion {f['motion']}")
+        return f"{field}, {where}"
 
     def _signal_now(self, signum):
         """From the signal handler (rank 0 writes; nothing collective): summary.json says
@@ -193,6 +207,9 @@ class Run:
         row = {"t": t, "dt": dt, "energy": E["energy"], "dissipation": law["dissipation"],
                "rate_predicted": law["rate_predicted"], "gauge_rate": law["gauge_rate"],
                "newton_iterations": newton, "rejected_steps": rejected, "orientation_min": omin}
+        if "tangency_rate" in law:
+            row["tangency_rate"] = law["tangency_rate"]
+        row.update(self.problem.geometry_measures())
         if prev is not None and dt > 0:
             row["rate_measured"] = (E["energy"] - prev["energy"]) / dt
             row["rate_predicted_step"] = 0.5 * (law["rate_predicted"] + prev["rate_predicted"])

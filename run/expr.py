@@ -1,8 +1,8 @@
 """Safe arithmetic expressions of the reference coordinates, e.g. "0.5*cos(2*pi*y)".
 
 Scenes give initial fields and displacements as text. The text is parsed with Python's
-``ast`` and only a whitelist is accepted: numbers, the names x, y (reference coordinates),
-pi, Lx, Ly (the rectangle's size), + - * / ** and parentheses, and the functions
+``ast`` and only a whitelist is accepted: numbers, the names x, y (and z on curved surfaces:
+reference coordinates), pi, Lx, Ly (the rectangle's size), + - * / ** and parentheses, and the functions
 sin cos tan exp log sqrt abs tanh of one argument. Evaluation walks the tree with numpy;
 nothing is ever passed to ``eval``. An expression has at most MAX_LENGTH characters and
 MAX_DEPTH levels of nesting (checked without recursion before the tree is walked).
@@ -18,7 +18,7 @@ FUNCTIONS = {
     "sin": np.sin, "cos": np.cos, "tan": np.tan, "exp": np.exp, "log": np.log,
     "sqrt": np.sqrt, "abs": np.abs, "tanh": np.tanh,
 }
-VARIABLES = ("x", "y")
+VARIABLES = ("x", "y", "z")
 CONSTANTS = {"pi": math.pi}
 PARAMETERS = ("Lx", "Ly")
 MAX_LENGTH = 10_000
@@ -115,12 +115,13 @@ class Expression:
                                   "(numbers, x, y, pi, Lx, Ly, + - * / **, parentheses and "
                                   f"{', '.join(FUNCTIONS)} only)")
 
-    def __call__(self, x, y, Lx=1.0, Ly=1.0):
-        env = {"x": np.asarray(x, float), "y": np.asarray(y, float), "Lx": float(Lx),
-               "Ly": float(Ly), **CONSTANTS}
+    def __call__(self, x, y, Lx=1.0, Ly=1.0, z=0.0):
+        env = {"x": np.asarray(x, float), "y": np.asarray(y, float), "z": np.asarray(z, float),
+               "Lx": float(Lx), "Ly": float(Ly), **CONSTANTS}
         with np.errstate(all="ignore"):
             val = self._eval(self.tree, env)
-        return np.broadcast_to(np.asarray(val, float), np.broadcast(env["x"], env["y"]).shape)
+        shape = np.broadcast(env["x"], env["y"], env["z"]).shape
+        return np.broadcast_to(np.asarray(val, float), shape)
 
     def _eval(self, node, env):
         if isinstance(node, ast.BinOp):

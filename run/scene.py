@@ -18,8 +18,8 @@ from pathlib import Path
 
 from .errors import InputError
 from .expr import Expression
-from .schema import (INT64, MAX_PETSC_ENTRIES, MAX_SCENE_BYTES, MAX_STRING, NUM, SCHEMA,
-                     type_name)
+from .schema import (CURVED_DEFAULTS, CURVED_ONLY, FLAT_ONLY, INT64, KIND_KEYS,
+                     MAX_PETSC_ENTRIES, MAX_SCENE_BYTES, MAX_STRING, NUM, SCHEMA, type_name)
 from .tomltext import abbreviate, show
 
 REQUIRED_SECTIONS = ("surface",)
@@ -106,11 +106,13 @@ def _check_value(sec, k, v):
     return v
 
 
-def validate(data: dict) -> dict:
-    """Scene with defaults filled in; raises InputError on the first problem."""
+def validate(data: dict, base: Path | None = None) -> dict:
+    """Scene with defaults filled in; raises InputError on the first problem. ``base`` is the
+    folder relative paths (surface.file) are taken from (the scene file's)."""
     if not isinstance(data, dict):
         raise InputError("a scene is a TOML table")
     out = defaults()
+    given = set()
     for sec, table in data.items():
         if sec not in SCHEMA:
             raise InputError(f"unknown scene section [{abbreviate(str(sec), 40)}]"
@@ -133,9 +135,106 @@ def validate(data: dict) -> dict:
                                  f"{_suggest(k, SCHEMA[sec])} "
                                  f"(allowed in [{sec}]: {', '.join(SCHEMA[sec])})")
             out[sec][k] = _check_value(sec, k, v)
+            given.add((sec, k))
+    _surface_checks(out, given, base)
     _cross_checks(out)
     _limits(out)
     return out
+
+
+def _surface_checks(s: dict, given: set, base: Path | None):
+    """Keys that belong to the surface kind, defaults of closed surfaces, the number of
+    components and the coordinates the expressions may use, what the scene calls for."""
+    kind = s["surface"]["kind"]
+    flat = kind == "periodic-rectangle"
+    # (a key given with its default value changes nothing: validated scenes validate again)
+    changed = {(sec, k) for sec, k in given if s[sec][k] != SCHEMA[sec][k].default}
+    wrong = (CURVED_ONLY if flat else FLAT_ONLY) & changed
+    for sec, k in sorted(wrong):
+        where = "a closed surface (sphere, ellipsoid, torus, mesh)" if flat else \
+            "the flat periodic rectangle"
+        raise InputError(f"{sec}.{k} only applies to {where}, not to surface.kind = "
+                         f"{show(kind)}")
+    for other, key in KIND_KEYS.items():
+        if ("surface", key) in changed and other != kind:
+            raise InputError(f"surface.{key} belongs to surface.kind = \"{other}\", not "
+                             f"{show(kind)}")
+    if not flat:
+        for (sec, k), v in CURVED_DEFAULTS.items():
+            if (sec, k) not in given:
+                s[sec][k] = list(v)
+    ncomp = 2 if flat else 3
+    allowed = {"x", "y"} if flat else {"x", "y", "z"}
+    for sec, key in (("surface", "displacement"), ("field", "initial")):
+        v = s[sec][key]
+        if len(v) != ncomp:
+            raise InputError(f"{sec}.{key} = {show(v)}: must be a list of "
+                             f"{'two' if flat else 'three'} expressions (one per Cartesian "
+                             f"component on {'the flat rectangle' if flat else 'a closed surface'})")
+        for e in v:
+            extra = Expression(e).names & {"x", "y", "z"} - allowed
+            if extra:
+                raise InputError(f"{sec}.{key} = {show(v)}: {sorted(extra)[0]} is not a "
+                                 "coordinate of the flat rectangle (x, y)")
+    f, e = s["flow"], s["energy"]
+    if kind == "mesh":
+        _mesh_file(s, base)
+    if s["field"]["kind"] == "none":
+        for k in ("K", "omega"):
+            if ("energy", k) in changed:
+                raise InputError(f"energy.{k} needs a field; field.kind = \"none\"")
+        for k in ("gauge", "time_derivative"):
+            if ("flow", k) in changed:
+                raise InputError(f"flow.{k} needs a field; field.kind = \"none\" has no "
+                                 "gauge")
+        for k in ("initial", "noise", "seed"):
+            if ("field", k) in changed:
+                raise InputError(f"field.{k} needs a field; field.kind = \"none\"")
+        if e["kappa"] == 0 and e["sigma"] == 0:
+            raise InputError("field.kind = \"none\" with energy.kappa = 0 and energy.sigma = 0: "
+                             "there is no energy to minimize")
+    if flat and f["motion"] == "normal":
+        raise InputError("flow.motion = \"normal\" on the flat in-plane rectangle: it has no "
+                         "normal motion (use \"full\" or \"none\")")
+    if f["motion"] == "none":
+        if s["field"]["kind"] == "none":
+            raise InputError("flow.motion = \"none\" and field.kind = \"none\": nothing "
+                             "evolves")
+        for k in ("kappa", "sigma"):
+            if e[k] > 0:
+                raise InputError(f"energy.{k} = {e[k]:g} has no effect on a fixed surface "
+                                 "(flow.motion = \"none\")")
+        for k in ("area", "volume"):
+            if s["constraints"][k]:
+                raise InputError(f"constraints.{k} on a fixed surface (flow.motion = \"none\")")
+    if e["H0"] != 0 and e["kappa"] == 0:
+        raise InputError(f"energy.H0 = {e['H0']:g} needs a bending rigidity energy.kappa > 0")
+    c = s["constraints"]
+    if ("constraints", "stiffness") in changed and not (c["area"] or c["volume"]):
+        raise InputError("constraints.stiffness is set but neither constraints.area nor "
+                         "constraints.volume is on")
+    if kind == "torus" and c["volume"]:
+        pass   # the enclosed volume of a torus is well defined (closed, orientable)
+
+
+def _mesh_file(s: dict, base: Path | None):
+    """surface.file: given, readable, a closed triangle mesh (checked on every rank alike)."""
+    from .meshes import MeshError, check_closed, read_msh
+    name = s["surface"]["file"]
+    if not name:
+        raise InputError("surface.kind = \"mesh\" needs surface.file (a gmsh .msh file)")
+    path = Path(name)
+    if not path.is_absolute() and base is not None:
+        path = (base / path)
+    s["surface"]["file"] = str(path)
+    try:
+        p, c = read_msh(path)
+        check_closed(p, c, f"mesh file {name!r}")
+    except MeshError as err:
+        raise InputError(f"surface.file = {show(name)}: {err}") from None
+    if s["surface"]["geometry_degree"] == 2 and c.shape[1] != 6:
+        raise InputError(f"surface.geometry_degree = 2 needs 6-node triangles in {name!r} "
+                         "(it has 3-node ones); use geometry_degree = 1")
 
 
 def _cross_checks(s: dict):
@@ -148,7 +247,7 @@ def _cross_checks(s: dict):
         raise InputError(f"time.dt_max = {t['dt_max']:g} is smaller than time.dt = {t['dt']:g}")
     if s["flow"]["time_derivative"] == "":
         s["flow"]["time_derivative"] = s["flow"]["gauge"]
-    if s["surface"]["symmetry"] == "y1":
+    if s["surface"]["kind"] == "periodic-rectangle" and s["surface"]["symmetry"] == "y1":
         for sec, key in (("surface", "displacement"), ("field", "initial")):
             for e in s[sec][key]:
                 if "x" in Expression(e).names:
@@ -163,14 +262,17 @@ def _cross_checks(s: dict):
 
 def _limits(s: dict):
     """What the scene asks for against [limits] (before anything is allocated)."""
+    from .compose import unknowns_per_node
     from .surfaces import SURFACES
     lim = s["limits"]
     kind = SURFACES[s["surface"]["kind"]]
-    m = 2   # Cartesian components of u, q, mu on a flat scene
-    unknowns = 3 * m * kind.nodes(s)
+    unknowns = unknowns_per_node(s) * kind.nodes(s)
     if unknowns > lim["max_unknowns"]:
+        what = (f"surface.cells = {show(s['surface']['cells'])}"
+                if s["surface"]["kind"] == "periodic-rectangle"
+                else f"surface.refinement = {s['surface']['refinement']}")
         raise InputError(
-            f"surface.cells = {show(s['surface']['cells'])} with discretization.degree = "
+            f"{what} with discretization.degree = "
             f"{s['discretization']['degree']} asks for {unknowns:.3g} unknowns "
             f"({kind.cells(s):.3g} cells), more than limits.max_unknowns = "
             f"{lim['max_unknowns']:.3g} (about 9 kB of memory per unknown with the direct "
@@ -247,4 +349,4 @@ def load(path: str | Path, overrides=()) -> dict:
         raise InputError(f"scene {str(path)!r} {what}: a scene must at least say which "
                          "surface it runs on ([surface] with kind = ...; see "
                          "run/scenes/flat_twist_1d.toml)")
-    return validate(data)
+    return validate(data, base=path.resolve().parent)

@@ -50,7 +50,7 @@ def _between(lo, hi, what="must be"):
 
 def _one_of(names):
     def check(v):
-        return None if v in names else f"must be one of: {', '.join(names)}"
+        return None if v in names else f"must be one of: {', '.join(map(str, names))}"
     return check
 
 
@@ -112,32 +112,106 @@ def _count(lo, hi):
     return check
 
 
+def _expr_list(v):
+    """A list of expressions; the number of components is checked with the surface kind."""
+    if not isinstance(v, list) or not 1 <= len(v) <= 3:
+        return "must be a list of expressions, one per Cartesian component"
+    for i, e in enumerate(v):
+        try:
+            Expression(e)
+        except ExpressionError as err:
+            return f"component {i + 1}: {err}"
+    return None
+
+
+def _triple_positive(v):
+    if not isinstance(v, list) or len(v) != 3 or not all(
+            isinstance(x, NUM) and not isinstance(x, bool) for x in v):
+        return "must be a list of three numbers [a, b, c]"
+    if not all(math.isfinite(x) and 1e-3 <= x <= 1e3 for x in v):
+        return "semi-axes must be in [1e-3, 1e3]"
+    return None
+
+
+def _torus_radii(v):
+    if not isinstance(v, list) or len(v) != 2 or not all(
+            isinstance(x, NUM) and not isinstance(x, bool) for x in v):
+        return "must be a list of two numbers [R, r]"
+    R, r = v
+    if not (math.isfinite(R) and math.isfinite(r) and 0 < r < R <= 1e3 and r >= 1e-3):
+        return "must be [R, r] with 1e-3 <= r < R <= 1e3 (a ring torus)"
+    return None
+
+
+SURFACE_KINDS = ("periodic-rectangle", "sphere", "ellipsoid", "torus", "mesh")
+#: keys that only make sense on the flat periodic rectangle, or only on a closed surface
+FLAT_ONLY = {("surface", "size"), ("surface", "cells"), ("surface", "symmetry")}
+CURVED_ONLY = {("surface", "radius"), ("surface", "axes"), ("surface", "radii"),
+               ("surface", "file"), ("surface", "refinement"), ("surface", "geometry_degree"),
+               ("energy", "kappa"), ("energy", "H0"), ("energy", "sigma"),
+               ("constraints", "area"), ("constraints", "volume"),
+               ("constraints", "stiffness")}
+KIND_KEYS = {"sphere": "radius", "ellipsoid": "axes", "torus": "radii", "mesh": "file"}
+#: defaults that differ on closed surfaces (3 Cartesian components)
+CURVED_DEFAULTS = {("surface", "displacement"): ["0", "0", "0"],
+                   ("field", "initial"): ["-y", "x", "0"]}
+
 SCHEMA: dict[str, dict[str, Key]] = {
     "surface": {
-        "kind": Key(str, "periodic-rectangle", "reference surface",
-                    _one_of(["periodic-rectangle"])),
+        "kind": Key(str, "periodic-rectangle", "reference surface", _one_of(SURFACE_KINDS)),
         "size": Key(list, [1.0, 1.0], "[Lx, Ly]", _pair(NUM, _size_check)),
         "cells": Key(list, [25, 100], "[nx, ny] cells (nx only draws pictures in 1D)",
                      _pair(int, _cells_check)),
         "symmetry": Key(str, "none", '"y1": y1-invariant, solved on a 1D mesh; "none": 2D',
                         _one_of(["y1", "none"])),
-        "displacement": Key(list, ["0", "0"], "initial displacement [f1, f2] (expressions)",
-                            _expressions),
+        "displacement": Key(list, ["0", "0"], "initial displacement (expressions, one per "
+                            "Cartesian component)", _expr_list),
+        "radius": Key(NUM, 1.0, "sphere radius", _between(1e-3, 1e3)),
+        "axes": Key(list, [1.0, 1.0, 1.5], "ellipsoid semi-axes [a, b, c]", _triple_positive),
+        "radii": Key(list, [2.0, 1.0], "torus radii [R, r], R > r", _torus_radii),
+        "file": Key(str, "", "gmsh mesh file (.msh, ASCII 2.2 or 4.1; relative to the scene "
+                    "file)"),
+        "refinement": Key(int, 3, "mesh level: icosphere subdivisions (10*4^l + 2 vertices), "
+                          "torus 6*2^l cells around the tube, uniform refinements of a file",
+                          _count(0, 8)),
+        "geometry_degree": Key(int, 1, "reference triangles: 1 flat, 2 curved (P2 nodes on "
+                               "the exact surface)", _one_of([1, 2])),
     },
     "field": {
-        "initial": Key(list, ["1", "0"], "initial field [q1, q2] (expressions)", _expressions),
+        "kind": Key(str, "vector", "the tangential field: vector, or none (geometric flows)",
+                    _one_of(["vector", "none"])),
+        "initial": Key(list, ["1", "0"], "initial field (expressions of the reference "
+                       "coordinates, one per Cartesian component; projected onto the tangent "
+                       "space on curved surfaces)", _expr_list),
+        "noise": Key(NUM, 0.0, "amplitude of a random perturbation of the initial field (the "
+                     "same on any number of ranks)", _nonneg),
+        "seed": Key(int, 0, "seed of that perturbation", _count(0, 2 ** 62)),
     },
     "energy": {
         "K": Key(NUM, 0.1, "Frank-Oseen elastic constant", _positive),
         "omega": Key(NUM, 0.5, "double-well strength", _positive),
+        "kappa": Key(NUM, 0.0, "Helfrich bending rigidity (0: no bending, no curvature "
+                     "unknowns)", _nonneg),
+        "H0": Key(NUM, 0.0, "spontaneous curvature", lambda v: None if math.isfinite(v) and
+                  abs(v) <= 1e3 else "must be a finite number in [-1e3, 1e3]"),
+        "sigma": Key(NUM, 0.0, "surface tension (0: none)", _nonneg),
     },
     "flow": {
         "gauge": Key(str, "material", "gauge of surface independence", _one_of(list(GAUGES))),
         "time_derivative": Key(str, "", "time derivative (default: the gauge's, i.e. "
                                "consistent)", _one_of([""] + list(TIME_DERIVATIVES))),
         "mobility": Key(NUM, 1.0, "lambda", _positive),
+        "motion": Key(str, "full", "surface motion: full (the paper's flow), normal (V along "
+                      "the normal only, Nitschke-Reuther-Voigt 2020), none (fixed surface)",
+                      _one_of(["full", "normal", "none"])),
         "check_well_posed": Key(bool, True, "stop an inconsistent pair whose linearized flow is "
                                 "ill-posed at the current state (see run/stability.py)"),
+    },
+    "constraints": {
+        "area": Key(bool, False, "keep the total area (penalty; drift reported)"),
+        "volume": Key(bool, False, "keep the enclosed volume (penalty; drift reported)"),
+        "stiffness": Key(NUM, 1e6, "penalty stiffness s: a relative drift d costs s E0 d^2/2 "
+                         "(E0 the initial energy)", _between(1.0, 1e12)),
     },
     "time": {
         "t_end": Key(NUM, 10.0, "final time", _positive),

@@ -26,6 +26,21 @@ from . import compat, petsc_options, signals
 from .errors import InputError, RunStopped
 
 
+class _RankOne:
+    """MatPython context: A x + sum_i c_i b_i (b_i . x), the Jacobian of a residual with
+    global penalty terms c(Q) dQ/dX (forms.constraints) whose dense rank-one parts are not
+    assembled; the assembled A preconditions it (GMRES needs a couple more iterations)."""
+
+    def __init__(self, A):
+        self.A = A
+        self.vecs, self.coefs = [], []
+
+    def mult(self, mat, x, y):
+        self.A.mult(x, y)
+        for b, c in zip(self.vecs, self.coefs):
+            y.axpy(c * b.dot(x), b)
+
+
 class TimeStepper:
     """PETSc TS on the residual and Jacobian of a GradientFlow."""
 
@@ -39,14 +54,24 @@ class TimeStepper:
         self.tangled_iterates = 0
         self.timings = {"assemble_F": 0.0, "assemble_J": 0.0}
         self._Fvec = fem_petsc.create_vector(p._F)
-        self._Jmat = fem_petsc.create_matrix(p._J)
+        self._Jmat = p.create_jacobian()
         self._good = None
 
         ts = PETSc.TS().create(p.comm)
         ts.setOptionsPrefix(self.prefix)
         defaults = dict(petsc_options.DEFAULT_PETSC)
         solver = petsc_options.lu_solver_type()
-        if self.reuse == 1:
+        self.rank_one = None
+        if p.constraints:
+            from forms.variations import partial
+            import ufl
+            v = ufl.TestFunction(p.W)
+            self._dQ = [compat.compile_form(partial(Q, p.y, p.flow.blocks,
+                                                    u=p.flow.blocks.split(v)["u"]))
+                        for Q in p._Q_forms]
+            self.rank_one = _RankOne(self._Jmat)
+            self.rank_one.vecs = [fem_petsc.create_vector(f) for f in self._dQ]
+        if self.reuse == 1 and self.rank_one is None:
             defaults["ksp_type"] = "preonly"
         chosen_pc = petsc_options.command_line_options().get(
             self.prefix + "pc_type", p.petsc_options.get("pc_type", "lu"))
@@ -65,7 +90,14 @@ class TimeStepper:
         ts.setEquationType(PETSc.TS.EquationType.IMPLICIT)
         ts.setIFunction(self._ifunction, self._Fvec)
         if self.reuse > 1:
-            self._Pmat = fem_petsc.create_matrix(p._J)   # same sparsity, own values
+            self._Pmat = p.create_jacobian()   # same sparsity, own values
+        if self.rank_one is not None:
+            self._shell = PETSc.Mat().createPython(self._Jmat.getSizes(), comm=p.comm)
+            self._shell.setPythonContext(self.rank_one)
+            self._shell.setUp()
+            ts.setIJacobian(self._ijacobian, self._shell,
+                            self._Pmat if self.reuse > 1 else self._Jmat)
+        elif self.reuse > 1:
             ts.setIJacobian(self._ijacobian, self._Jmat, self._Pmat)
         else:
             ts.setIJacobian(self._ijacobian, self._Jmat, self._Jmat)
@@ -126,6 +158,7 @@ class TimeStepper:
             self.tangled_iterates += 1
             F.set(np.nan)
             return
+        self.p.update_constraints()
         with F.localForm() as f:
             f.set(0.0)
         fem_petsc.assemble_vector(F, self.p._F)
@@ -136,17 +169,31 @@ class TimeStepper:
         t0 = time.perf_counter()
         self._load(x, xdot)
         self.p.shift.value = shift
-        J.zeroEntries()
-        fem_petsc.assemble_matrix(J, self.p._J)
-        J.assemble()
-        if P != J and self._refresh_preconditioner(ts, shift):
+        self.p.update_constraints()
+        A = self._Jmat
+        self.p.assemble_jacobian(A)
+        if self.rank_one is not None:
+            self._rank_one_update()
+            J.assemble()   # (the shell: bumps its state so that the solver sees the new A)
+            if P == A:
+                return True
+        if P != A and self._refresh_preconditioner(ts, shift):
             # re-assembling bumps P's state, so PETSc refactors it; otherwise the factorization
             # of the old P is reused as the preconditioner of GMRES on the exact Jacobian J
-            P.zeroEntries()
-            fem_petsc.assemble_matrix(P, self.p._J)
-            P.assemble()
+            self.p.assemble_jacobian(P)
         self.timings["assemble_J"] += time.perf_counter() - t0
         return True
+
+    def _rank_one_update(self):
+        """b_i = dQ_i/du assembled, c_i = lambda k_i / Q0_i (see _RankOne)."""
+        lam = self.p.mobility_value
+        ro = self.rank_one
+        ro.coefs = [lam * cst.modulus / cst.target for cst in self.p.constraints]
+        for b, form in zip(ro.vecs, self._dQ):
+            with b.localForm() as loc:
+                loc.set(0.0)
+            fem_petsc.assemble_vector(b, form)
+            b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
 
     def _refresh_preconditioner(self, ts, shift) -> bool:
         """Rebuild the reused preconditioner every ``reuse`` Jacobians, after a failed nonlinear

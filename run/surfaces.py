@@ -156,6 +156,153 @@ def periodic_rectangle(comm, size, cells, symmetry: str = "none") -> ReferenceSu
                             symmetry=symmetry, Y0=Y0, JY=JY, J_function=J)
 
 
+# -- closed surfaces in R^3 ----------------------------------------------------------------------
+@dataclass
+class ClosedSurface:
+    """A closed reference surface in R^3: the mesh is the surface itself, so the chart is
+    the mesh's own Jacobian (forms.geometry: J_Y = Jacobian(mesh)) and the reference point of a
+    node is its position. Cells are oriented with outward normals (run.meshes)."""
+
+    mesh: object
+    chart: Chart
+    kind: str
+    geometry_degree: int
+    h: float                           # mean edge length of the reference mesh
+    euler_characteristic: int
+    Y0: np.ndarray                     # (ncells_local+ghosts, 3) first node of each cell
+    symmetry: str = "none"
+    reduced: bool = False
+
+    @property
+    def tdim(self) -> int:
+        return 2
+
+    def dof_points(self, V) -> np.ndarray:
+        """Reference (Cartesian) coordinates of the dof points of V (owned + ghost)."""
+        return V.tabulate_dof_coordinates()[:, :3]
+
+    def interpolate(self, f, fn) -> float:
+        """Set a (blocked) Lagrange function from ``fn(points (n, 3)) -> (n, bs)`` at its dof
+        points; returns 0 (there is no periodic identification to check)."""
+        V = f.function_space
+        bs = V.dofmap.index_map_bs
+        vals = np.asarray(fn(self.dof_points(V)), dtype=float).reshape(-1, bs)
+        f.x.array[:] = vals.reshape(-1)
+        f.x.scatter_forward()
+        return 0.0
+
+
+def closed_surface(comm, kind: str, points, cells, degree: int) -> ClosedSurface:
+    """Distribute a closed mesh (rank 0's arrays) and check that DOLFINx kept each cell's
+    orientation (the normal (X_1 - X_0) x (X_2 - X_0) outwards)."""
+    import ufl
+    from . import compat, meshes
+    h = chi = 0
+    if comm.rank == 0:
+        chi = meshes.check_closed(points, cells)
+        h = meshes.edge_length(points, cells)
+    h, chi = comm.bcast((h, chi), root=0)
+    mesh = compat.create_mesh(comm, cells, points, "triangle", 3, degree=degree, ghosts=True)
+    ncell = compat.num_cells_local(mesh, ghosts=True)
+    gdm = compat.geometry_dofmap(mesh)[:ncell]
+    x = mesh.geometry.x[gdm]                 # (ncell, nodes, 3)
+    # orientation against the input cell (DOLFINx may reorder the nodes of a cell)
+    orig = compat.original_cell_index(mesh)[:ncell]
+    mine = np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0])
+    allcells = comm.bcast(np.asarray(cells[:, :3]) if comm.rank == 0 else None, root=0)
+    allpts = comm.bcast(np.asarray(points) if comm.rank == 0 else None, root=0)
+    ref = allpts[allcells[orig]]
+    theirs = np.cross(ref[:, 1] - ref[:, 0], ref[:, 2] - ref[:, 0])
+    flipped = np.einsum("ij,ij->i", mine, theirs) < 0
+    if comm.allreduce(int(flipped.any()), op=__import__("mpi4py").MPI.MAX):
+        raise RuntimeError("DOLFINx reordered the nodes of some cells: the orientation of the "
+                           "surface would be lost (a bug to report)")
+    chart = Chart(J=ufl.Jacobian(mesh), m=3)
+    return ClosedSurface(mesh=mesh, chart=chart, kind=kind, geometry_degree=degree, h=h,
+                         euler_characteristic=chi, Y0=x[:, 0, :].copy())
+
+
+def _closed_build(generator):
+    def build(comm, scene):
+        s = scene["surface"]
+        pts = cells = None
+        if comm.rank == 0:
+            pts, cells = generator(s, s["geometry_degree"])
+        return closed_surface(comm, s["kind"], pts, cells, s["geometry_degree"])
+    return build
+
+
+def _icosphere_size(scene):
+    lv = scene["surface"]["refinement"]
+    return 10 * 4 ** lv + 2, 20 * 4 ** lv
+
+
+def _torus_grid(s):
+    R, r = s["radii"]
+    n_minor = 6 * 2 ** s["refinement"]
+    return max(3, int(round(n_minor * R / r))), n_minor
+
+
+def _p_nodes(vertices, cells, degree):
+    """Lagrange nodes of degree 1 or 2 on a closed triangulation (edges = 3/2 cells)."""
+    return vertices if degree == 1 else vertices + 3 * cells // 2
+
+
+def _sphere_gen(s, degree):
+    from . import meshes
+    return meshes.sphere(s["radius"], s["refinement"], degree)
+
+
+def _ellipsoid_gen(s, degree):
+    from . import meshes
+    return meshes.ellipsoid(s["axes"], s["refinement"], degree)
+
+
+def _torus_gen(s, degree):
+    from . import meshes
+    R, r = s["radii"]
+    n_major, n_minor = _torus_grid(s)
+    return meshes.torus(R, r, n_major, n_minor, degree)
+
+
+def _mesh_gen(s, degree):
+    from . import meshes
+    p, c = meshes.read_msh(s["file"])
+    if degree == 2 and c.shape[1] != 6:
+        raise meshes.MeshError(f"surface.geometry_degree = 2 needs 6-node triangles in "
+                               f"{s['file']} (it has 3-node ones); use geometry_degree = 1")
+    levels = s["refinement"]
+    if degree == 1 and c.shape[1] == 6 and levels == 0:
+        c = c[:, :3]
+        used = np.unique(c)
+        remap = -np.ones(len(p), dtype=np.int64)
+        remap[used] = np.arange(len(used))
+        p, c = p[used], remap[c]
+    elif levels:
+        if degree == 2:
+            raise meshes.MeshError("surface.refinement of a mesh file gives flat triangles: "
+                                   "use geometry_degree = 1 with refinement > 0")
+        p, c = meshes.refine_linear(p, c, levels)
+    return meshes.orient_outward(p, c)
+
+
+def _mesh_size(scene):
+    """Vertices and cells of a mesh file (read once, cached), after refinement."""
+    s = scene["surface"]
+    key = (str(s["file"]), s["refinement"])
+    if key not in _MESH_SIZES:
+        from . import meshes
+        p, c = meshes.read_msh(s["file"])
+        nv, nc = len(np.unique(c[:, :3])), len(c)
+        for _ in range(s["refinement"]):
+            nv, nc = nv + 3 * nc // 2, 4 * nc
+        _MESH_SIZES[key] = (nv, nc)
+    return _MESH_SIZES[key]
+
+
+_MESH_SIZES: dict = {}
+
+
 # -- the surface registry: scene's surface.kind -> how to build it and how big it is ----------
 @dataclass(frozen=True)
 class SurfaceKind:
@@ -190,6 +337,22 @@ def _rect_build(comm, scene):
     return periodic_rectangle(comm, s["size"], s["cells"], s["symmetry"])
 
 
+def _closed_kind(name, description, generator, size):
+    return SurfaceKind(
+        name, description, _closed_build(generator),
+        nodes=lambda sc: _p_nodes(*size(sc), sc["discretization"]["degree"]),
+        cells=lambda sc: size(sc)[1])
+
+
 SURFACES = Registry("surface kind")
 SURFACES.register(SurfaceKind("periodic-rectangle", "flat periodic rectangle [0, Lx) x [0, Ly)",
                               _rect_build, _rect_nodes, _rect_cells))
+SURFACES.register(_closed_kind("sphere", "sphere of surface.radius (icosphere)", _sphere_gen,
+                               _icosphere_size))
+SURFACES.register(_closed_kind("ellipsoid", "ellipsoid with semi-axes surface.axes",
+                               _ellipsoid_gen, _icosphere_size))
+SURFACES.register(_closed_kind(
+    "torus", "ring torus with surface.radii = [R, r]", _torus_gen,
+    lambda sc: (lambda g: (g[0] * g[1], 2 * g[0] * g[1]))(_torus_grid(sc["surface"]))))
+SURFACES.register(_closed_kind("mesh", "closed triangle mesh from a gmsh file (surface.file)",
+                               _mesh_gen, _mesh_size))

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import compat, output, plots, signals
+from . import compat, defects, output, plots, signals
 
 
 class Snapshots:
@@ -68,6 +68,85 @@ class Snapshots:
         self.write(self.gather(t, energy))
 
 
+class SurfaceSnapshots:
+    """Closed surfaces: surface_NNNN.vtu + surface.pvd with the displacement, q, |q|, mu, the
+    normal and the mean curvature H on the deformed surface X = Y + u; the defects of q
+    (run.defects) at every snapshot, kept for defects.csv and summary.json."""
+
+    def __init__(self, run):
+        self.run = run
+        self.states: list[dict] = []
+        self.last: dict | None = None
+        self.pvd: list[tuple[float, str]] = []
+        self.tris = None
+        self.defects: list[dict] = []     # one entry per snapshot (rank 0)
+
+    def gather(self, t: float, energy: float | None):
+        p = self.run.problem
+        n, H = p.normal_and_curvature()
+        data = p.gather_surface({"normal": n, "H": H[:, None]})
+        if data is None:
+            return None
+        if self.tris is None:
+            deg = p.degree
+            sub = output.SUBCELLS[("triangle", deg)]
+            self.tris = np.concatenate([data["cells"][:, list(c)] for c in sub])
+        u = data.get("u", np.zeros_like(data["Y"]))
+        state = {"t": t, "energy": energy, "Y": data["Y"], "X": data["Y"] + u, "u": u,
+                 "normal": data["normal"], "H": data["H"][:, 0], "tris": self.tris}
+        for k in ("q", "mu"):
+            if k in data:
+                state[k] = data[k]
+        if "q" in state:
+            found = defects.find(state["X"], self.tris, state["q"], state["normal"])
+            state["defects"] = found
+        return state
+
+    def write(self, state: dict | None, tag: str | None = None):
+        if state is None:
+            return
+        if tag is None:
+            self.states.append(state)
+            if "defects" in state:
+                self.defects.append({"t": state["t"], **defects.summarize(state["defects"])})
+                self._write_defects()
+        else:
+            self.last = state
+        if not self.run.scene["output"]["vtk"]:
+            return
+        pdata = {"displacement": state["u"], "normal": state["normal"], "H": state["H"],
+                 "Y": state["Y"]}
+        if "q" in state:
+            pdata.update(q=state["q"], q_length=np.linalg.norm(state["q"], axis=1),
+                         mu=state["mu"])
+        name = f"surface_{len(self.pvd):04d}.vtu" if tag is None else f"surface_{tag}.vtu"
+        text = output.vtu_text(state["X"], self.tris, output.VTK_TRIANGLE, pdata)
+        folder = self.run.folder
+        state["written"] = folder.write_text(name, text)
+        if state["written"]:
+            self.pvd.append((state["t"], name))
+            folder.write_text("surface.pvd", output.pvd_text(self.pvd))
+
+    def _write_defects(self):
+        rows = ["t,x,y,z,charge,q_min\n"]
+        for st in self.states:
+            for d in st.get("defects", []):
+                rows.append(f"{st['t']!r},{d['x']!r},{d['y']!r},{d['z']!r},{d['charge']},"
+                            f"{d['q_min']!r}\n")
+        self.run.folder.write_text("defects.csv", "".join(rows))
+
+    def snapshot(self, t: float, energy: float | None):
+        if self.run.on_snapshot is not None:
+            self.run.on_snapshot(t, self.run.problem)
+        self.write(self.gather(t, energy))
+
+
+def snapshots_for(run):
+    """The snapshot writer of the run's surface kind."""
+    flat = run.scene["surface"]["kind"] == "periodic-rectangle"
+    return Snapshots(run) if flat else SurfaceSnapshots(run)
+
+
 class Plots:
     """energy.png (energy, steps and energy-law check against time) and field.png."""
 
@@ -83,8 +162,12 @@ class Plots:
                 for k in ("t", "dt", "energy", "rate_measured", "rate_predicted",
                           "rate_predicted_step")}
         f = r.scene["flow"]
-        label = f"{f['gauge']}/{f['time_derivative']}"
-        title = f"{label}: P{r.problem.degree}, {r.scene['surface']['cells']} cells"
+        label = f"{f['gauge']}/{f['time_derivative']}" if r.problem.has("q") else \
+            r.scene["surface"]["kind"]
+        sc = r.scene["surface"]
+        where = f"{sc['cells']} cells" if sc["kind"] == "periodic-rectangle" else \
+            f"{sc['kind']}, refinement {sc['refinement']}"
+        title = f"{label}: P{r.problem.degree}, {where}"
         if r.stop is not None and r.stop.t is not None:
             title += f" (stopped: {r.stop.kind} at t={r.stop.t:.4g})"
         save = lambda name: (lambda fig: r.folder.savefig(name, fig, dpi=130))  # noqa: E731
@@ -95,8 +178,11 @@ class Plots:
             states.append(snapshots.last)
         surf = r.problem.surface
         with signals.optional():
-            plots.field_plot(save("field.png"), states, surf.size, surf.cells, surf.reduced,
-                             title=title)
+            if isinstance(snapshots, SurfaceSnapshots):
+                plots.surface_plot(save("field.png"), states, title=title)
+            else:
+                plots.field_plot(save("field.png"), states, surf.size, surf.cells,
+                                 surf.reduced, title=title)
 
 
 class Summary:
@@ -148,7 +234,13 @@ class Summary:
         if r.last_row is not None:
             s["energy_law"] = r.energy_law_check()
             s["final"] = {k: r.last_row[k] for k in ("t", "energy")}
+            for k in ("area", "volume", "reduced_volume", "area_drift", "volume_drift",
+                      "min_angle_deg"):
+                if k in r.last_row:
+                    s["final"][k] = r.last_row[k]
             s["final"].update(c.get("final_ranges", {}))
+        if getattr(r.snapshots, "defects", None):
+            s["defects"] = r.snapshots.defects
         s["snapshots"] = [{"t": sn["t"], "energy": sn.get("energy")}
                           for sn in r.snapshots.states] if r.snapshots else []
         if r.warnings:

@@ -34,7 +34,7 @@ def block_response(p, wrt, direction_block, rows_block):
     form = compat.compile_form(ufl.derivative(p.flow.F, target, d))
     b = fem_petsc.assemble_vector(form)
     b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-    n_owned = p.W.dofmap.index_map.size_local
+    n_owned = p.W.dofmap.index_map.size_local * p.W.dofmap.index_map_bs
     rows = p.maps[rows_block]
     rows = rows[rows < n_owned]
     local = float(np.max(np.abs(b.getArray()[rows]), initial=0.0))

@@ -15,7 +15,8 @@ def test_shipped_scenes_validate_with_the_papers_parameters():
     for name, sym in (("flat_twist_1d", "y1"), ("flat_twist_2d", "none")):
         s = scene_mod.load(ROOT / "run/scenes" / f"{name}.toml")
         assert s["surface"]["symmetry"] == sym
-        assert s["energy"] == {"K": 0.1, "omega": 0.5}
+        assert (s["energy"]["K"], s["energy"]["omega"]) == (0.1, 0.5)
+        assert s["energy"]["kappa"] == s["energy"]["sigma"] == 0.0   # flat: no bending, no tension
         assert s["flow"]["mobility"] == 1.0
         assert s["time"]["t_end"] == 10.0 and s["time"]["dt"] == 1e-4
         assert s["time"]["dt_max"] == 0.45 and s["time"]["adaptive"] is True
@@ -79,7 +80,7 @@ def test_expression_vectorised_over_points():
 
 @pytest.mark.parametrize("text", [
     "__import__('os')", "x.real", "x[0]", "lambda: 1", "x if y else 1", "[1, 2]", "'a'",
-    "open('f')", "sin(x, y)", "sin(x=1)", "x < y", "x and y", "z", "True", "1j", "(" * 500,
+    "open('f')", "sin(x, y)", "sin(x=1)", "x < y", "x and y", "w", "True", "1j", "(" * 500,
     "x // 2", "x % 2", "", "sin", "a" * 3000,
 ])
 def test_expression_rejects_anything_else(text):

@@ -48,7 +48,7 @@ def scalar(a):
     return MPI.COMM_WORLD.allreduce(fem.assemble_scalar(compat.compile_form(a)), op=MPI.SUM)
 
 
-@pytest.mark.parametrize("term", list(TERMS))
+@pytest.mark.parametrize("term", [t for t, (cls, _) in TERMS.items() if cls.flat])
 @pytest.mark.parametrize("block", ["u", "q"])
 @pytest.mark.parametrize("degree", [1, 2])
 @pytest.mark.parametrize("symmetry", ["y1", "none"])

@@ -1,0 +1,97 @@
+"""Topological defects of a tangential vector field on a triangulated surface.
+
+The charge of a triangle is the winding number of q along its boundary, measured with a
+discrete Levi-Civita connection (vertex frames and parallel transport along edges): with the
+field's angle theta_v in a tangent frame at every vertex (vertex normals n_v), the transport
+angle rho_ij of frame i carried to vertex j along the edge (the smallest rotation taking n_i
+to n_j), and the field's rotation along the edge d_ij = wrap(theta_j - theta_i - rho_ij) in
+(-pi, pi], the charge of triangle (a, b, c) is
+
+    k = round( (d_ab + d_bc + d_ca + K_abc) / 2 pi ),   K_abc = wrap(rho_ab + rho_bc + rho_ca),
+
+K the holonomy of the loop (the curvature inside it). d_ji = -d_ij exactly, so a zero of the
+field on an edge (symmetric data put it there) is counted once, in one of the two triangles,
+and the charges of all triangles add up to the Euler characteristic chi(S) (Poincare-Hopf:
+2 on a sphere, 0 on a torus) whenever the field is resolved (each |d| and |K| well below pi).
+Vertices where |q| is tiny make angles meaningless; the smallest |q| at a defect's triangle is
+reported with it.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def _wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def _frames(N):
+    """An orthonormal tangent frame (e1, e2) per vertex normal N (n, 3)."""
+    ref = np.where(np.abs(N[:, [0]]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = ref - np.einsum("ij,ij->i", ref, N)[:, None] * N
+    e1 /= np.linalg.norm(e1, axis=1)[:, None]
+    return e1, np.cross(N, e1)
+
+
+def _transport(v, a, b):
+    """Rotate vectors v by the smallest rotation taking unit a to unit b (row-wise)."""
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis, axis=1)
+    c = np.einsum("ij,ij->i", a, b)
+    k = axis / np.maximum(s, 1e-300)[:, None]
+    return (v * c[:, None] + np.cross(k, v) * s[:, None]
+            + k * np.einsum("ij,ij->i", k, v)[:, None] * (1 - c)[:, None])
+
+
+def triangle_charges(points: np.ndarray, tris: np.ndarray, q: np.ndarray,
+                     normals: np.ndarray | None = None) -> np.ndarray:
+    """Winding number of q around every triangle (points (n, 3), tris (m, 3), q (n, 3); the
+    vertex normals are the area-weighted face normals if not given)."""
+    if normals is None:
+        fn = np.cross(points[tris[:, 1]] - points[tris[:, 0]],
+                      points[tris[:, 2]] - points[tris[:, 0]])
+        normals = np.zeros_like(points)
+        for k in range(3):
+            np.add.at(normals, tris[:, k], fn)
+    N = normals / np.maximum(np.linalg.norm(normals, axis=1), 1e-300)[:, None]
+    e1, e2 = _frames(N)
+    theta = np.arctan2(np.einsum("ij,ij->i", q, e2), np.einsum("ij,ij->i", q, e1))
+
+    def edge(i, j):
+        # computed once per undirected edge (from its lower to its higher vertex index) and
+        # negated for the other direction, so that d_ji = -d_ij holds exactly (at d = +-pi
+        # too)
+        flip = i > j
+        lo, hi = np.where(flip, j, i), np.where(flip, i, j)
+        t = _transport(e1[lo], N[lo], N[hi])
+        rho = np.arctan2(np.einsum("ij,ij->i", t, e2[hi]), np.einsum("ij,ij->i", t, e1[hi]))
+        d = _wrap(theta[hi] - theta[lo] - rho)
+        sign = np.where(flip, -1.0, 1.0)
+        return sign * d, sign * rho
+
+    a, b, c = tris[:, 0], tris[:, 1], tris[:, 2]
+    dab, rab = edge(a, b)
+    dbc, rbc = edge(b, c)
+    dca, rca = edge(c, a)
+    K = _wrap(rab + rbc + rca)
+    return np.rint((dab + dbc + dca + K) / (2 * np.pi)).astype(int)
+
+
+def find(points, tris, q, normals=None) -> list[dict]:
+    """Defects as a list of {x, y, z, charge, q_min}: the centroid of each triangle with a
+    non-zero winding number."""
+    k = triangle_charges(points, tris, q, normals)
+    idx = np.nonzero(k)[0]
+    cent = points[tris[idx]].mean(axis=1)
+    qmin = np.linalg.norm(q, axis=1)[tris[idx]].min(axis=1)
+    return [{"x": float(p[0]), "y": float(p[1]), "z": float(p[2]), "charge": int(c),
+             "q_min": float(m)} for p, c, m in zip(cent, k[idx], qmin)]
+
+
+def summarize(defects: list[dict]) -> dict:
+    charges = [d["charge"] for d in defects]
+    counts = {}
+    for c in charges:
+        key = f"{c:+d}"
+        counts[key] = counts.get(key, 0) + 1
+    return {"count": len(charges), "total_charge": int(sum(charges)), "by_charge": counts}
