@@ -398,14 +398,14 @@ class Run:
             skipped = sorted(set(self.folder.skipped) - {"energy.csv"})
             on_disk = self.log.written if self.log else 0
             if lost:
-                msg += (f"; the folder was created again with what had been computed "
-                        f"(energy.csv with {n} rows, the last state and summary.json)")
+                msg += (f"; energy.csv was written again with what had been computed "
+                        f"({n} rows), with the last state and summary.json")
             elif on_disk == n:
                 msg += f"; kept: energy.csv with every accepted step ({n} row{'s' * (n != 1)})"
             else:
                 msg += f"; kept: energy.csv with {on_disk} of the {n} rows"
             if skipped:
                 msg += f"; not written: {', '.join(skipped)}"
-            msg += ("; keep the output folder while a run writes into it" if lost else
+            msg += ("; keep the output folder to one run while it writes into it" if lost else
                     "; make room on the disk and run again")
         return RunStopped("output-error", self.comm.bcast(msg, root=0), self.stop.t)

@@ -29,6 +29,9 @@ RUN_FILES = ("summary.json", "energy.csv", "surface.pvd", "surface_*.vtu", "ener
 BATCH_FILES = ("batch.csv", "batch.md", "energies.png", "crash*.log", ".*.tmp")
 
 
+FOLDER_REMOVED = "the folder was removed"
+
+
 @dataclass
 class OutputFailure:
     """The first write that failed."""
@@ -38,8 +41,10 @@ class OutputFailure:
     lost: bool = False   # the folder itself disappeared
 
     def describe(self) -> str:
-        if self.lost:
+        if self.lost and self.reason == FOLDER_REMOVED:
             return f"the output folder {self.path} disappeared"
+        if self.lost:
+            return f"{self.path} {self.reason}"
         return f"cannot write {self.path}: {self.reason}"
 
 
@@ -161,14 +166,18 @@ class OutputFolder:
         """Notice a folder (or a growing file) that disappeared while the run goes on."""
         if self.rank != 0 or self.failure is not None:
             return
-        gone = not self.path.is_dir()
-        if not gone and watched is not None and fd is not None:
+        if not self.path.is_dir():
+            self.failure = OutputFailure(self.path, FOLDER_REMOVED, lost=True)
+            return
+        if watched is not None and fd is not None:
             try:
                 gone = os.stat(watched).st_ino != os.fstat(fd).st_ino
             except OSError:
                 gone = True
-        if gone:
-            self.failure = OutputFailure(self.path, "the folder was removed", lost=True)
+            if gone:
+                self.failure = OutputFailure(
+                    watched, "was removed or replaced by another program (is another run "
+                    "writing into the same folder?)", lost=True)
 
     def recreate(self) -> bool:
         """Make the folder again (after it disappeared), to write what was computed."""

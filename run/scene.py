@@ -18,7 +18,7 @@ from pathlib import Path
 
 from .errors import InputError
 from .expr import Expression
-from .schema import (CURVED_DEFAULTS, CURVED_ONLY, FLAT_ONLY, INT64, KIND_KEYS,
+from .schema import (CURVED_DEFAULTS, CURVED_ONLY, FLAT_ONLY, INT64, KIND_DEFAULTS, KIND_KEYS,
                      MAX_PETSC_ENTRIES, MAX_SCENE_BYTES, MAX_STRING, NUM, SCHEMA, type_name)
 from .tomltext import abbreviate, show
 
@@ -163,6 +163,9 @@ def _surface_checks(s: dict, given: set, base: Path | None):
         for (sec, k), v in CURVED_DEFAULTS.items():
             if (sec, k) not in given:
                 s[sec][k] = list(v)
+        for (sec, k), v in KIND_DEFAULTS.get(kind, {}).items():
+            if (sec, k) not in given:
+                s[sec][k] = v
     ncomp = 2 if flat else 3
     allowed = {"x", "y"} if flat else {"x", "y", "z"}
     for sec, key in (("surface", "displacement"), ("field", "initial")):
@@ -213,8 +216,6 @@ def _surface_checks(s: dict, given: set, base: Path | None):
     if ("constraints", "stiffness") in changed and not (c["area"] or c["volume"]):
         raise InputError("constraints.stiffness is set but neither constraints.area nor "
                          "constraints.volume is on")
-    if kind == "torus" and c["volume"]:
-        pass   # the enclosed volume of a torus is well defined (closed, orientable)
 
 
 def _mesh_file(s: dict, base: Path | None):

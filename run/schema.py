@@ -155,6 +155,9 @@ KIND_KEYS = {"sphere": "radius", "ellipsoid": "axes", "torus": "radii", "mesh": 
 #: defaults that differ on closed surfaces (3 Cartesian components)
 CURVED_DEFAULTS = {("surface", "displacement"): ["0", "0", "0"],
                    ("field", "initial"): ["-y", "x", "0"]}
+#: defaults of one surface kind: a mesh file is used as it is (its refinements are flat
+#: subdivisions, no smoother than the file)
+KIND_DEFAULTS = {"mesh": {("surface", "refinement"): 0}}
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "surface": {
@@ -172,7 +175,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "file": Key(str, "", "gmsh mesh file (.msh, ASCII 2.2 or 4.1; relative to the scene "
                     "file)"),
         "refinement": Key(int, 3, "mesh level: icosphere subdivisions (10*4^l + 2 vertices), "
-                          "torus 6*2^l cells around the tube, uniform refinements of a file",
+                          "torus 6*2^l cells around the tube; for a mesh file (default 0) uniform flat "
+                          "subdivisions, no smoother than the file",
                           _count(0, 8)),
         "geometry_degree": Key(int, 1, "reference triangles: 1 flat, 2 curved (P2 nodes on "
                                "the exact surface)", _one_of([1, 2])),

@@ -595,12 +595,28 @@ def test_output_folder_that_disappears(tmp_path):
     wait_rows(cwd / "out" / "energy.csv", 20, p)
     shutil.rmtree(cwd / "out")
     r = finish(p, cwd)
-    check(r, 3, ("disappeared", "created again"), "stopped", "output-error")
+    check(r, 3, ("disappeared", "written again"), "stopped", "output-error")
     rows, s = r.rows(), r.summary()
     assert len(rows) >= 20 and float(rows[-1]["t"]) == pytest.approx(s["final"]["t"])
     assert s["final"]["t"] < 5    # noticed at the next step, not at t_end = 10
     assert (cwd / "out" / "surface_last.vtu").exists()
     readable(cwd / "out")
+
+
+def test_energy_log_replaced_by_another_program(tmp_path):
+    """A second run (or anything else) replacing energy.csv is named as such, not as a lost
+    folder, and the run's own rows are written again in full."""
+    p, cwd = start(tmp_path, [SCENE1] + LONG)
+    log = cwd / "out" / "energy.csv"
+    wait_rows(log, 20, p)
+    other = cwd / "out" / "other.tmp"
+    other.write_text("t,energy\n0,1\n")
+    os.replace(other, log)
+    r = finish(p, cwd)
+    check(r, 3, ("energy.csv", "replaced", "written again"), "stopped", "output-error")
+    assert "disappeared" not in r.err
+    rows, s = r.rows(), r.summary()
+    assert len(rows) >= 20 and float(rows[-1]["t"]) == pytest.approx(s["final"]["t"])
 
 
 # -- the same under mpirun -n 2 ------------------------------------------------------------------
