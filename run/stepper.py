@@ -73,6 +73,12 @@ class TimeStepper:
             self.rank_one.vecs = [fem_petsc.create_vector(f) for f in self._dQ]
         if self.reuse == 1 and self.rank_one is None:
             defaults["ksp_type"] = "preonly"
+        if self.rank_one is not None:
+            # a stiff penalty dominates the residual norm: the first Newton step raises it on
+            # its way to the solution, and backtracking on that norm crawls (16 damped
+            # iterations instead of 4 on sphere_fo_helfrich); full Newton steps, and the time
+            # step control retries with a smaller step if Newton fails
+            defaults["snes_linesearch_type"] = "basic"
         chosen_pc = petsc_options.command_line_options().get(
             self.prefix + "pc_type", p.petsc_options.get("pc_type", "lu"))
         if solver and chosen_pc in ("lu", "cholesky"):
