@@ -174,7 +174,12 @@ def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
         if ndot is not None:
             Dq = Dq + ufl.dot(q, ndot) * geo.n_field
             active.append("(q . d/dt n_h) n_h (keeps q tangential as the surface turns)")
-        mu_t = mu if geo.codim == 0 else geo.P_field * mu
+        # P_h^T P_h mu rather than P_h mu: P_h = I - n_h n_h is a projector only up to
+        # O(h^2) (n_h is not normalized), and with P_h^2 the semi-discrete rate is exactly
+        # <mu, dq/dt> = -lambda ||P_h mu||^2 <= 0 (energy_rate_terms); with P_h alone it was
+        # -lambda <mu, P_h mu>, which differs from ||P_h mu||^2 by (1 - |n_h|^2)(n_h . mu)^2
+        # and is not sign-definite (0.15 % of the rate on the fixed sphere at level 1)
+        mu_t = mu if geo.codim == 0 else geo.P_field * (geo.P_field * mu)
         F += add("q", ufl.inner(Dq + lam * mu_t, r) * dA)
         F += add("mu", ufl.inner(mu, s) * dA)
         active.append("<D_t q + lambda mu, r>, <mu, s> - dE/dq[s] (mixed molecular field)")

@@ -26,6 +26,12 @@ def is_flat(scene) -> bool:
     return scene["surface"]["kind"] == "periodic-rectangle"
 
 
+def matrix_free(scene) -> bool:
+    """solver.jacobian: "auto" is matrix-free on closed surfaces (run.stepper)."""
+    j = scene["solver"]["jacobian"]
+    return j == "matrix-free" or (j == "auto" and not is_flat(scene))
+
+
 def has_field(scene) -> bool:
     return scene["field"]["kind"] != "none"
 

@@ -77,12 +77,34 @@ def triangle_charges(points: np.ndarray, tris: np.ndarray, q: np.ndarray,
     return np.rint((dab + dbc + dca + K) / (2 * np.pi)).astype(int)
 
 
+def zero_in_triangle(X: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Where the linear interpolant of q vanishes in each triangle (X, q: (m, 3, 3) vertex
+    positions and field values): with q projected onto the triangle's plane, the barycentric
+    lambda with sum_i lambda_i q_i = 0, sum_i lambda_i = 1. A triangle that winds has its zero
+    inside up to the tangent-plane mismatch between its vertices; lambda is clipped to the
+    triangle (and the centroid kept where the system is singular)."""
+    n = np.cross(X[:, 1] - X[:, 0], X[:, 2] - X[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+    e1, e2 = _frames(n)
+    qt = np.stack([np.einsum("mij,mj->mi", q, e1), np.einsum("mij,mj->mi", q, e2)], axis=1)
+    M = np.concatenate([qt, np.ones((len(X), 1, 3))], axis=1)      # (m, 3, 3)
+    lam = np.full((len(X), 3), 1.0 / 3.0)
+    ok = np.abs(np.linalg.det(M)) > 1e-14 * np.abs(M).max(axis=(1, 2)) ** 3
+    if ok.any():
+        rhs = np.zeros((int(ok.sum()), 3))
+        rhs[:, 2] = 1.0
+        sol = np.linalg.solve(M[ok], rhs[..., None])[..., 0]
+        sol = np.clip(sol, 0.0, None)
+        lam[ok] = sol / np.maximum(sol.sum(axis=1), 1e-300)[:, None]
+    return np.einsum("mi,mij->mj", lam, X)
+
+
 def find(points, tris, q, normals=None) -> list[dict]:
-    """Defects as a list of {x, y, z, charge, q_min}: the centroid of each triangle with a
-    non-zero winding number."""
+    """Defects as a list of {x, y, z, charge, q_min}: every triangle with a non-zero winding
+    number, placed at the zero of the field's linear interpolant in it (zero_in_triangle)."""
     k = triangle_charges(points, tris, q, normals)
     idx = np.nonzero(k)[0]
-    cent = points[tris[idx]].mean(axis=1)
+    cent = zero_in_triangle(points[tris[idx]], q[tris[idx]])
     qmin = np.linalg.norm(q, axis=1)[tris[idx]].min(axis=1)
     return [{"x": float(p[0]), "y": float(p[1]), "z": float(p[2]), "charge": int(c),
              "q_min": float(m)} for p, c, m in zip(cent, k[idx], qmin)]

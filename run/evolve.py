@@ -18,7 +18,7 @@ import numpy as np
 from mpi4py import MPI
 
 from . import checks, outdir, signals, writers
-from .compose import build_problem, set_initial_state
+from .compose import build_problem, matrix_free, set_initial_state
 from .errors import InputError, RunStopped
 from .output import EnergyLog
 from .schemes import SCHEMES
@@ -137,7 +137,8 @@ class Run:
         self.log = EnergyLog(self.folder, columns)
         tm = sc["time"]
         self.stepper = TimeStepper(p, SCHEMES[tm["scheme"]], tm["dt"], tm["adaptive"],
-                                   tm["rtol"], tm["atol"], tm["dt_min"], tm["dt_max"])
+                                   tm["rtol"], tm["atol"], tm["dt_min"], tm["dt_max"],
+                                   matrix_free=matrix_free(sc))
         self.state_checks = checks.state_checks(self)
         self.energy_checks = checks.energy_checks(self)
         self.diagnosis = checks.Diagnosis(self)

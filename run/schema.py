@@ -241,6 +241,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                     "Newton iterations (and after failures or large step "
                                     "changes); 1: plain LU every iteration; 0: automatic (1 "
                                     "in 1D, 5 in 2D)", _count(0, 1000)),
+        "jacobian": Key(str, "auto", "the operator of GMRES: \"assembled\" (the exact Jacobian, "
+                        "assembled every Newton iteration) or \"matrix-free\" (finite "
+                        "differences of the residual, PETSc MFFD; only the reused preconditioner "
+                        "is assembled); auto: assembled on the flat rectangle, matrix-free on "
+                        "closed surfaces, whose Jacobian costs 250 residuals",
+                        _one_of(["auto", "assembled", "matrix-free"])),
     },
     "output": {
         "times": Key(list, [0.0, 0.016, 1.0, 10.0], "snapshot times (t_end is always added; "

@@ -26,6 +26,10 @@ from . import compat, petsc_options, signals
 from .errors import InputError, RunStopped
 
 
+#: matrix-free operator: rebuild the preconditioner after a linear solve with more iterations
+MF_REBUILD_ITERATIONS = 15
+
+
 class _RankOne:
     """MatPython context: A x + sum_i c_i b_i (b_i . x), the Jacobian of a residual with
     global penalty terms c(Q) dQ/dX (forms.constraints) whose dense rank-one parts are not
@@ -45,8 +49,12 @@ class TimeStepper:
     """PETSc TS on the residual and Jacobian of a GradientFlow."""
 
     def __init__(self, problem, scheme, dt: float, adaptive: bool, rtol: float, atol: float,
-                 dt_min: float, dt_max: float):
+                 dt_min: float, dt_max: float, matrix_free: bool = False):
         self.p = p = problem
+        # GMRES on finite differences of the residual, preconditioned by the reused LU of an
+        # assembled Jacobian: on closed surfaces a Jacobian costs ~250 residuals (0.5 s
+        # against 2 ms on the FO-Helfrich sphere at 642 vertices), GMRES needs a handful
+        self.matrix_free = bool(matrix_free) and p.reuse > 1
         self.prefix = p.prefix
         self.reuse = p.reuse
         self._since, self._failures_seen, self._built_shift = 0, 0, None
@@ -83,6 +91,12 @@ class TimeStepper:
             self.prefix + "pc_type", p.petsc_options.get("pc_type", "lu"))
         if solver and chosen_pc in ("lu", "cholesky"):
             defaults["pc_factor_mat_solver_type"] = solver
+        if self.matrix_free:
+            defaults["snes_mf_operator"] = "true"
+            # Eisenstat-Walker forcing terms: a finite-difference operator is accurate to
+            # ~1e-8 relative, and GMRES asked for 1e-8 broke down near convergence (60 failed
+            # solves on sphere_fo_helfrich; none with EW, 36 s instead of 120 s to t = 0.4)
+            defaults["snes_ksp_ew"] = "true"
         defaults.update(scheme.options)
         defaults["ts_adapt_type"] = "basic" if adaptive else "none"
         defaults["ts_adapt_dt_min"] = dt_min
@@ -97,7 +111,11 @@ class TimeStepper:
         ts.setIFunction(self._ifunction, self._Fvec)
         if self.reuse > 1:
             self._Pmat = p.create_jacobian()   # same sparsity, own values
-        if self.rank_one is not None:
+        if self.matrix_free:
+            # -snes_mf_operator: J v ~ (F(x + h v) - F(x)) / h of the SNES function (TS's
+            # shifted residual, constraints included); P is ours
+            ts.setIJacobian(self._ijacobian, self._Pmat, self._Pmat)
+        elif self.rank_one is not None:
             self._shell = PETSc.Mat().createPython(self._Jmat.getSizes(), comm=p.comm)
             self._shell.setPythonContext(self.rank_one)
             self._shell.setUp()
@@ -176,6 +194,13 @@ class TimeStepper:
         self._load(x, xdot)
         self.p.shift.value = shift
         self.p.update_constraints()
+        if self.matrix_free:
+            if J != P:
+                J.assemble()   # MFFD: takes the current state as its base point
+            if self._refresh_preconditioner(ts, shift):
+                self.p.assemble_jacobian(P)
+            self.timings["assemble_J"] += time.perf_counter() - t0
+            return True
         A = self._Jmat
         self.p.assemble_jacobian(A)
         if self.rank_one is not None:
@@ -207,9 +232,17 @@ class TimeStepper:
         and when the shift 1/dt changed by more than a factor 2 since it was built."""
         failures = ts.getSNESFailures()
         self._since += 1
-        stale = (self._since >= self.reuse or failures != self._failures_seen
-                 or self._built_shift is None
-                 or not 0.5 <= shift / self._built_shift <= 2.0)
+        if self.matrix_free:
+            # a stale preconditioner costs only GMRES iterations (one residual each): rebuild
+            # when the last linear solve needed many, not on a fixed count
+            its = ts.getSNES().getKSP().getIterationNumber()
+            stale = (its > MF_REBUILD_ITERATIONS or failures != self._failures_seen
+                     or self._built_shift is None
+                     or not 0.1 <= shift / self._built_shift <= 10.0)
+        else:
+            stale = (self._since >= self.reuse or failures != self._failures_seen
+                     or self._built_shift is None
+                     or not 0.5 <= shift / self._built_shift <= 2.0)
         if stale:
             self._since = 0
             self._failures_seen = failures
