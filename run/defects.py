@@ -106,8 +106,10 @@ def find(points, tris, q, normals=None) -> list[dict]:
     idx = np.nonzero(k)[0]
     cent = zero_in_triangle(points[tris[idx]], q[tris[idx]])
     qmin = np.linalg.norm(q, axis=1)[tris[idx]].min(axis=1)
-    return [{"x": float(p[0]), "y": float(p[1]), "z": float(p[2]), "charge": int(c),
-             "q_min": float(m)} for p, c, m in zip(cent, k[idx], qmin)]
+    found = [{"x": float(p[0]), "y": float(p[1]), "z": float(p[2]), "charge": int(c),
+              "q_min": float(m)} for p, c, m in zip(cent, k[idx], qmin)]
+    # in order of position, not of the triangles (whose order depends on the partition)
+    return sorted(found, key=lambda d: tuple(round(d[a], 9) for a in "xyz"))
 
 
 def summarize(defects: list[dict]) -> dict:

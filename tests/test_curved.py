@@ -436,3 +436,143 @@ def test_consistent_pairs_dissipate_on_a_moving_sphere(gauge, shared_tmp):
     assert len(E) > 10 and np.all(np.diff(E) <= 1e-12 * E[0]), np.diff(E).max()
     assert all(r["dissipation"] > 0 for r in rows[:-1])
     assert E[-1] < E[0]
+
+
+# -- defects ----------------------------------------------------------------------------------------
+def test_defects_of_a_known_field_are_found_where_they_are():
+    """q = P d (d a fixed direction) vanishes exactly at +-d with index +1 each; on a torus
+    the total index of any field is 0 (Poincare-Hopf)."""
+    from run import defects, meshes
+    p, c = meshes.sphere(1.0, 3, 1)
+    n = p / np.linalg.norm(p, axis=1)[:, None]
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        d = rng.standard_normal(3)
+        d /= np.linalg.norm(d)
+        found = defects.find(p, c, d - (n @ d)[:, None] * n)
+        assert sorted(x["charge"] for x in found) == [1, 1]
+        for x in found:
+            v = np.array([x["x"], x["y"], x["z"]])
+            assert np.degrees(np.arccos(min(1.0, abs(v @ d) / np.linalg.norm(v)))) < 0.1
+    p, c = meshes.torus(2.0, 1.0, 48, 24, 1)
+    fn = np.cross(p[c[:, 1]] - p[c[:, 0]], p[c[:, 2]] - p[c[:, 0]])
+    N = np.zeros_like(p)
+    for k in range(3):
+        np.add.at(N, c[:, k], fn)
+    N /= np.linalg.norm(N, axis=1)[:, None]
+    for _ in range(3):
+        d = rng.standard_normal(3)
+        q = d - (N @ d)[:, None] * N
+        found = defects.find(p, c, q)
+        assert len(found) >= 2 and sum(x["charge"] for x in found) == 0
+
+
+def test_field_on_a_fixed_sphere_coarsens_to_two_antipodal_defects(tmp_path):
+    """run/scenes/sphere_fo_fixed.toml to t = 10: 20 defects at t = 0 (noise), total charge
+    2 = chi(S^2) at every snapshot, two +1 defects at the end, 178.7 degrees apart (measured;
+    the repulsion of two +1 defects vanishes as they approach antipodes, so the last degrees
+    are slow)."""
+    from conftest import ROOT
+    sc = scene_mod.load(ROOT / "run/scenes/sphere_fo_fixed.toml",
+                        ["output.vtk=false", "output.plots=false", "time.t_end=10.0",
+                         "time.dt_max=2.0", "output.times=[0.0, 0.5, 5.0, 10.0]"])
+    r = run(sc, tmp_path / "f")
+    summary = r.snapshots.defects
+    if r.comm.rank != 0:
+        return
+    assert [s["total_charge"] for s in summary] == [2, 2, 2, 2]
+    assert summary[0]["count"] > 10
+    assert summary[-1]["by_charge"] == {"+1": 2}
+    last = [d for d in r.snapshots.states[-1]["defects"]]
+    a, b = (np.array([d["x"], d["y"], d["z"]]) for d in last)
+    angle = np.degrees(np.arccos(a @ b / np.linalg.norm(a) / np.linalg.norm(b)))
+    assert angle > 177.0, angle
+    E = [row["energy"] for row in r.log.rows]
+    assert np.all(np.diff(E) <= 1e-12 * E[0])
+
+
+def test_total_charge_on_a_torus_is_zero(tmp_path):
+    sc = curved_scene(surface={"kind": "torus", "radii": [2.0, 1.0], "refinement": 1},
+                      field={"initial": ["-0.1*y/sqrt(x*x + y*y)", "0.1*x/sqrt(x*x + y*y)", "0"],
+                             "noise": 0.8, "seed": 4},
+                      energy={"K": 0.1, "omega": 1.0}, flow={"motion": "none"},
+                      time={"t_end": 0.5, "dt": 1e-3, "dt_max": 0.1},
+                      output={"times": [0.0, 0.05, 0.5]})
+    r = run(sc, tmp_path / "t")
+    if r.comm.rank != 0:
+        return
+    summary = r.snapshots.defects
+    assert summary[0]["count"] >= 2                 # the noise made defects
+    assert all(s["total_charge"] == 0 for s in summary), summary
+
+
+# -- the field stays tangential -------------------------------------------------------------------
+def test_tangential_defect_converges_under_refinement(tmp_path):
+    """q is kept in the tangent space of the continuous normal n_h (the (q . dn_h/dt) n_h term
+    and P_h^2 mu); its normal component against the exact (cell) normal of the moving
+    surface, ||q . n|| / ||q|| after the FO-Helfrich flow to t = 0.05, goes to zero with h."""
+    defect, h = [], []
+    for lv in (1, 2, 3):
+        sc = curved_scene(surface={"kind": "sphere", "refinement": lv},
+                          field={"initial": ["1", "0", "0.8*x"]},
+                          energy={"K": 0.1, "omega": 1.0, "kappa": 0.1},
+                          flow={"gauge": "jaumann"},
+                          time={"t_end": 0.05, "dt": 1e-3, "dt_max": 0.01})
+        r = run(sc, tmp_path / f"q{lv}")
+        p = r.problem
+        q = p.flow.parts["q"]
+        qn = math.sqrt(scalar(ufl.dot(q, p.geo.n) ** 2 * p.geo.dA))
+        qq = math.sqrt(scalar(ufl.dot(q, q) * p.geo.dA))
+        defect.append(qn / qq)
+        h.append(p.surface.h)
+    assert defect[-1] < 0.04 and min(orders(defect, h)) > 0.9, (defect, orders(defect, h))
+
+
+# -- serial and 2 ranks -------------------------------------------------------------------------------
+SERIAL_VS_MPI = """
+[surface]
+kind = "sphere"
+refinement = 2
+[field]
+initial = ["1", "0", "0.8*x"]
+noise = 0.2
+seed = 7
+[energy]
+K = 0.1
+omega = 1.0
+kappa = 0.1
+[flow]
+gauge = "jaumann"
+[constraints]
+area = true
+[time]
+t_end = 0.006
+dt = 1e-3
+adaptive = false
+[output]
+times = [0.0, 0.006]
+plots = false
+"""
+
+
+def test_serial_equals_two_ranks_on_a_sphere(tmp_path):
+    """The FO-Helfrich sphere with an area constraint, 6 equal steps, through the command line
+    serially and under mpirun -n 2: the same energies per step (matrix-free Newton to 1e-9:
+    agreement to 1e-8 relative) and the same defects."""
+    import test_faults as tf
+    (tmp_path / "cwd").mkdir()
+    (tmp_path / "cwd" / "s.toml").write_text(SERIAL_VS_MPI)
+    one = tf.run(tmp_path, ["s.toml"], out="one", timeout=900)
+    two = tf.run(tmp_path, ["s.toml"], out="two", nproc=2, timeout=900)
+    assert one.code == 0 and two.code == 0, (one.err, two.err)
+    r1, r2 = one.rows("one"), two.rows("two")
+    assert len(r1) == len(r2) == 7
+    for a, b in zip(r1, r2):
+        for k in ("energy", "E_frank_oseen", "E_helfrich", "area", "volume", "dissipation"):
+            assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-8, abs=1e-12), (k, a, b)
+    d1 = (tmp_path / "cwd" / "one" / "defects.csv").read_text().splitlines()
+    d2 = (tmp_path / "cwd" / "two" / "defects.csv").read_text().splitlines()
+    assert len(d1) == len(d2) > 1
+    for a, b in zip(d1[1:], d2[1:]):
+        va, vb = np.array(a.split(","), float), np.array(b.split(","), float)
+        assert np.allclose(va[:5], vb[:5], rtol=0, atol=1e-6), (a, b)
