@@ -576,3 +576,100 @@ def test_serial_equals_two_ranks_on_a_sphere(tmp_path):
     for a, b in zip(d1[1:], d2[1:]):
         va, vb = np.array(a.split(","), float), np.array(b.split(","), float)
         assert np.allclose(va[:5], vb[:5], rtol=0, atol=1e-6), (a, b)
+
+
+# -- the UFL-derived shape variation against the paper's closed form --------------------------------
+@pytest.mark.parametrize("degree,normal_rate,tangential_rate", [(1, 1.8, 2.2), (2, 3.5, 3.3)])
+def test_helfrich_variation_matches_f_H_on_a_torus(degree, normal_rate, tangential_rate):
+    r"""dE_H/dX[W] = \int f_H n . W dA with f_H = kappa(-Delta_S H - H (H^2 - 4 K)/2) (eq.
+    FOModel, H = k1 + k2 for the outward normal, K = k1 k2): the package's variation (from
+    ufl.derivative of the Helfrich Lagrangian with the mixed H_v, the velocity functional of
+    the flow) against the closed form on the ring torus R = 2, r = 1, where
+    H = 1/r + c/(R + r c), K = c/(r (R + r c)), Delta_S H = -R (R c + r)/(r^2 (R + r c)^3)
+    with c = cos(tube angle). For W = phi n the relative error, for a tangential W (not a
+    symmetry) the value relative to the normal one, go to zero; measured P1: 0.29, 0.063,
+    0.015 and 7e-3, 1e-3, 2e-4; P2: 3e-3, 2e-4, 1.7e-5 and 7e-4, 6e-5, 4e-6."""
+    from run.compose import build_problem, set_initial_state
+    R, r = 2.0, 1.0
+    a = np.array([0.3, 0.5, 0.8])
+    err_n, err_t, h = [], [], []
+    for lv in (0, 1, 2):
+        sc = curved_scene(surface={"kind": "torus", "radii": [R, r], "refinement": lv,
+                                   "geometry_degree": degree},
+                          field={"kind": "none"}, energy={"kappa": 1.0},
+                          discretization={"degree": degree})
+        p = build_problem(sc)
+        set_initial_state(p, sc)
+        b = fem_petsc.assemble_vector(p._forms["L_V"])     # -lambda dE/dX[w], lambda = 1
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        x = ufl.SpatialCoordinate(p.mesh)
+        rho = ufl.sqrt(x[0] ** 2 + x[1] ** 2)
+        c = (rho - R) / r
+        H = 1 / r + c / (R + r * c)
+        K = c / (r * (R + r * c))
+        lap_H = -R * (R * c + r) / (r ** 2 * (R + r * c) ** 3)
+        f_H = -lap_H - 0.5 * H * (H ** 2 - 4 * K)
+        phi_ufl = 1 + 0.5 * x[0] * x[2] / R
+        exact = scalar(f_H * phi_ufl * p.geo.dA)
+        P = p.Vc.tabulate_dof_coordinates()[:, :3]
+        rho_n = np.hypot(P[:, 0], P[:, 1])
+        er = np.column_stack([P[:, 0] / rho_n, P[:, 1] / rho_n, 0 * rho_n])
+        n = ((rho_n - R) / r)[:, None] * er + (P[:, 2] / r)[:, None] * np.array([0, 0, 1.0])
+        phi = 1 + 0.5 * P[:, 0] * P[:, 2] / R
+        W = fem.Function(p.Vc)
+        values = []
+        for Wv in (phi[:, None] * n, phi[:, None] * (a - (n @ a)[:, None] * n)):
+            W.x.array[:] = Wv.reshape(-1)
+            W.x.scatter_forward()
+            values.append(-b.dot(compat.petsc_vec(W)))
+        err_n.append(abs(values[0] - exact) / abs(exact))
+        err_t.append(abs(values[1]) / abs(exact))
+        h.append(p.surface.h)
+    assert min(orders(err_n, h)) > normal_rate, (err_n, orders(err_n, h))
+    assert min(orders(err_t, h)) > tangential_rate, (err_t, orders(err_t, h))
+
+
+# -- Taylor tests of every energy term on a curved surface -----------------------------------------
+@pytest.mark.parametrize("block", ["u", "q", "nh", "H"])
+@pytest.mark.parametrize("term", ["frank_oseen", "extrinsic", "double_well", "helfrich",
+                                  "helfrich-H0", "surface_tension"])
+def test_energy_term_taylor_curved(term, block):
+    """|E(f + h d) - E(f) - h dE[d]| = O(h^2) for every term, in the displacement u, the field
+    q, the normal field n_h and the mean-curvature vector H_v, on a deformed icosphere at a
+    generic state (a term that does not depend on a block has dE = 0 and E unchanged)."""
+    from forms.energies import TERMS
+    name = term.split("-")[0]
+    cls, coeff = TERMS[name]
+    kw = {coeff: 0.7}
+    if term == "helfrich-H0":
+        kw["H0"] = 0.4
+    S = build_surface("sphere", 1, 1, radius=1.0)
+    V = compat.function_space(S.mesh, compat.element(S.mesh, "Lagrange", 1, shape=(3,)))
+    P = V.tabulate_dof_coordinates()[:, :3]
+    f = {k: fem.Function(V) for k in ("u", "q", "nh", "H")}
+    rng = np.random.default_rng(11)
+    f["u"].x.array[:] = (0.05 * np.column_stack([P[:, 0] * P[:, 1], P[:, 2], -P[:, 0] ** 2])
+                         ).reshape(-1)
+    nrm = P / np.linalg.norm(P, axis=1)[:, None]
+    f["nh"].x.array[:] = (nrm * (1 + 0.02 * P[:, [0]])).reshape(-1)
+    f["q"].x.array[:] = (np.column_stack([1 + 0 * P[:, 0], 0.3 * P[:, 2], 0.8 * P[:, 0]])
+                         + 0.2 * rng.standard_normal(P.shape)).reshape(-1)
+    f["H"].x.array[:] = (-2 * nrm + 0.1 * rng.standard_normal(P.shape)).reshape(-1)
+    d = fem.Function(V)
+    d.x.array[:] = rng.standard_normal(d.x.array.size)
+    for g in list(f.values()) + [d]:
+        g.x.scatter_forward()
+    geo = SurfaceGeometry(S.mesh, S.chart, f["u"], 4, normal_field=f["nh"])
+    geo.aux = {"H": f["H"]}
+    E_form = cls(**kw).form(geo, f["q"])
+    dE = scalar(ufl.derivative(E_form, f[block], d))
+    E0 = scalar(E_form)
+    base = f[block].x.array.copy()
+    rem = []
+    for hh in [2e-3 / 2 ** k for k in range(4)]:
+        f[block].x.array[:] = base + hh * d.x.array
+        rem.append(abs(scalar(E_form) - E0 - hh * dE))
+    f[block].x.array[:] = base
+    if max(rem) < 1e-12 * max(abs(E0), 1.0):
+        return   # affine in this block (or independent of it): the expansion is exact
+    assert min(np.log2(np.array(rem[:-1]) / rem[1:])) > 1.9, rem
