@@ -50,6 +50,28 @@ class StateIsSound:
             raise (unstable or stop) from None
 
 
+class MeshQuality:
+    """A moving closed surface whose total-Lagrangian mesh degenerates (output.min_angle):
+    stop with the time, the place and the angle rather than go on with meaningless
+    cells (the geometry and curvature of a sliver are not resolved)."""
+
+    def __init__(self, run):
+        self.run = run
+        self.tol = run.scene["output"]["min_angle"]
+
+    def check(self, t, t_new, dt, target):
+        angle, at = self.run.problem.min_angle(where=True)
+        if angle < self.tol:
+            place = ", ".join(f"{v:.3g}" for v in at)
+            raise RunStopped(
+                "degenerate-mesh",
+                f"the Lagrangian mesh degenerates at t={t_new:.6g}: its smallest angle fell to "
+                f"{angle:.3g} degrees (< output.min_angle = {self.tol:g}) near the reference "
+                f"point (x, y, z)=({place}); the material parameterization is dragged "
+                "tangentially (no ALE remeshing yet): use smoother initial data, "
+                "flow.motion = \"normal\", or lower output.min_angle to go on", t_new)
+
+
 class WellPosed:
     """An inconsistent pair whose principal symbol is ill-posed at the state (run/stability)."""
 
@@ -124,6 +146,9 @@ def state_checks(run) -> list:
     """The state checks a scene calls for (the symbol only for inconsistent pairs)."""
     f = run.scene["flow"]
     checks = [StepSize(run), StateIsSound(run), MaxSteps(run)]
+    if run.problem.geo.codim == 1 and run.problem.has("u") and \
+            run.scene["output"]["min_angle"] > 0:
+        checks.append(MeshQuality(run))
     # the principal-symbol check is derived for the flat in-plane flow (run/stability.py)
     if f["check_well_posed"] and f["gauge"] != f["time_derivative"] and \
             run.problem.has("q") and run.problem.geo.codim == 0 and run.problem.has("u"):

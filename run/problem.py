@@ -416,11 +416,12 @@ class GradientFlow:
         out["min_angle_deg"] = self.min_angle()
         return out
 
-    def min_angle(self) -> float:
-        """Smallest interior angle (degrees) of the current mesh's vertex triangles."""
+    def min_angle(self, where: bool = False):
+        """Smallest interior angle (degrees) of the current mesh's vertex triangles; with
+        ``where``, also the reference position (x, y, z) of that triangle's first node."""
         x = np.asarray(compat.eval_expression(self._vertices, self.mesh, self._cells))
         x = x.reshape(len(self._cells), 3, 3)
-        worst = 180.0
+        worst, at = 180.0, (np.nan, np.nan, np.nan)
         if len(x):
             ang = []
             for i in range(3):
@@ -429,8 +430,13 @@ class GradientFlow:
                 c = np.einsum("ij,ij->i", a, b) / np.maximum(
                     np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
                 ang.append(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
-            worst = float(np.min(ang))
-        return self.comm.allreduce(worst, op=MPI.MIN)
+            per_cell = np.min(ang, axis=0)
+            k = int(np.argmin(per_cell))
+            worst, at = float(per_cell[k]), tuple(float(v) for v in self.surface.Y0[k])
+        if not where:
+            return self.comm.allreduce(worst, op=MPI.MIN)
+        best = self.comm.allreduce((worst, self.comm.rank), op=MPI.MIN)
+        return best[0], self.comm.bcast(at, root=best[1])
 
     def velocity(self):
         """V = -lambda grad_L2 E at the state (a mass solve in the flow's metric)."""

@@ -150,7 +150,7 @@ CURVED_ONLY = {("surface", "radius"), ("surface", "axes"), ("surface", "radii"),
                ("surface", "file"), ("surface", "refinement"), ("surface", "geometry_degree"),
                ("energy", "kappa"), ("energy", "H0"), ("energy", "sigma"),
                ("constraints", "area"), ("constraints", "volume"),
-               ("constraints", "stiffness")}
+               ("constraints", "stiffness"), ("output", "min_angle")}
 KIND_KEYS = {"sphere": "radius", "ellipsoid": "axes", "torus": "radii", "mesh": "file"}
 #: defaults that differ on closed surfaces (3 Cartesian components)
 CURVED_DEFAULTS = {("surface", "displacement"): ["0", "0", "0"],
@@ -257,6 +257,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "tangle_tol": Key(NUM, 1e-3, "stop when the oriented area ratio det(dX/dY) falls to "
                           "this value (1e-3: cells compressed 1000:1; 0: only at an actual "
                           "fold)", _nonneg),
+        "min_angle": Key(NUM, 1.0, "closed moving surfaces: stop when the smallest angle of "
+                         "the deformed mesh falls below this many degrees (0: never)",
+                         lambda v: None if 0 <= v < 60 else "must be in [0, 60) degrees"),
     },
     "limits": {
         # Memory: the direct factorization needs about 9 kB per unknown on the flat 2D scene

@@ -673,3 +673,47 @@ def test_energy_term_taylor_curved(term, block):
     if max(rem) < 1e-12 * max(abs(E0), 1.0):
         return   # affine in this block (or independent of it): the expansion is exact
     assert min(np.log2(np.array(rem[:-1]) / rem[1:])) > 1.9, rem
+
+
+DEGENERATING = """
+[surface]
+kind = "sphere"
+refinement = 2
+[field]
+initial = ["-y", "x", "0"]
+noise = 0.5
+seed = 1
+[energy]
+K = 0.1
+omega = 1.0
+[time]
+t_end = 1.0
+dt = 1e-4
+dt_max = 0.05
+[output]
+times = []
+plots = false
+min_angle = 25.0
+"""
+
+
+def test_a_degenerating_lagrangian_mesh_stops_cleanly(tmp_path):
+    """A random field on a deforming sphere drags the total-Lagrangian mesh tangentially
+    (grid-scale Ericksen stresses); the run stops with the time, the place and the smallest
+    angle, exit 3, every accepted step in energy.csv and the last state written."""
+    import test_faults as tf
+    (tmp_path / "cwd").mkdir()
+    (tmp_path / "cwd" / "s.toml").write_text(DEGENERATING)
+    r = tf.run(tmp_path, ["s.toml"], timeout=600)
+    assert r.code == 3, r.err
+    line = [x for x in r.err.splitlines() if x.startswith("gaugeflow: stopped")]
+    assert len(line) == 1 and "smallest angle fell to" in line[0] and "near the reference " \
+        "point" in line[0] and "Traceback" not in r.err, r.err
+    s = r.summary()
+    assert s["status"] == "stopped" and s["stop"]["kind"] == "degenerate-mesh"
+    rows = r.rows()
+    # the step that degenerated is not accepted: the last row (and surface_last.vtu) is the
+    # last state that still had every angle above the bound
+    assert float(rows[-1]["t"]) < s["stop"]["t"] and len(rows) > 3
+    assert float(rows[0]["min_angle_deg"]) > float(rows[-1]["min_angle_deg"]) >= 25
+    assert (r.cwd / "out" / "surface_last.vtu").exists()
