@@ -117,12 +117,17 @@ class EnergyDecreases:
 
     def __init__(self, run):
         self.run = run
+        # what counts as a rise: above the noise of the nonlinear solve. Newton on the
+        # assembled Jacobian converges to round-off (1e-12 of E is noise); the matrix-free
+        # operator (finite differences, Eisenstat-Walker) leaves ~1e-10 (a vesicle near its
+        # equilibrium with stiff penalties "rose" by 1e-11 and was halved down to dt_min)
+        self.noise = 1e-10 if run.stepper.matrix_free else 1e-12
 
     def check(self, E_new, dt):
         r = self.run
         E_prev = r.last_row["energy"]
         rise = E_new - E_prev
-        if not (rise > 1e-12 * abs(E_prev) and rise > 1e-14 * abs(r.E0)):
+        if not (rise > self.noise * abs(E_prev) and rise > 1e-14 * abs(r.E0)):
             return None
         if dt / 2 < r.scene["time"]["dt_min"]:
             raise RunStopped("dt-underflow", f"the energy of this consistent pair rises "

@@ -97,6 +97,10 @@ class TimeStepper:
             # ~1e-8 relative, and GMRES asked for 1e-8 broke down near convergence (60 failed
             # solves on sphere_fo_helfrich; none with EW, 36 s instead of 120 s to t = 0.4)
             defaults["snes_ksp_ew"] = "true"
+            # with inexact (EW) linear solves a small Newton update does not mean convergence:
+            # judge by the residual only (the vesicle of mesh_file.toml accepted a step whose
+            # energy was 5e-6 too low by the step-norm test, and no later step could follow)
+            defaults["snes_stol"] = 1e-15
         defaults.update(scheme.options)
         defaults["ts_adapt_type"] = "basic" if adaptive else "none"
         defaults["ts_adapt_dt_min"] = dt_min
