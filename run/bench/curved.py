@@ -166,6 +166,49 @@ def scaling(work: Path, quick: bool) -> list[dict]:
     return out
 
 
+# -- 4. the FO-Helfrich sphere scene: full against normal motion, material against Jaumann --------
+def fo_helfrich(work: Path, quick: bool) -> list[dict]:
+    """run/scenes/sphere_fo_helfrich.toml for flow.motion in {full, normal} and the consistent
+    material and Jaumann pairs: energy per term at t = 0 and at the end, final shape (aspect
+    ratio of the inertia ellipsoid of the nodes, area, volume, reduced volume), defects."""
+    from .common import scene
+    out = []
+    for motion in ("full", "normal"):
+        for gauge in ("material", "jaumann"):
+            over = [f"flow.motion={motion}", f"flow.gauge={gauge}"]
+            if quick:
+                over += ["time.t_end=0.5", "surface.refinement=2"]
+            r = run(scene("sphere_fo_helfrich", over), work / f"foh_{motion}_{gauge}")
+            e = read_energy_csv(Path(r.out) / "energy.csv")
+            p = r.problem
+            X = p.Vc.tabulate_dof_coordinates()[:, :3] + p.block("u")
+            Xc = X - X.mean(axis=0)
+            ev = np.linalg.eigvalsh(Xc.T @ Xc / len(Xc))
+            row = {"motion": motion, "gauge": gauge, "t_end": float(e["t"][-1]),
+                   "status": r.status, "wall_s": r.bench_wall,
+                   "aspect": float(math.sqrt(ev[-1] / ev[0])),
+                   "area": float(e["area"][-1]), "area_drift": float(e["area_drift"][-1]),
+                   "volume": float(e["volume"][-1]),
+                   "reduced_volume": float(e["reduced_volume"][-1]),
+                   "min_angle": float(e["min_angle_deg"][-1])}
+            for k in ("E_frank_oseen", "E_extrinsic", "E_double_well", "E_helfrich"):
+                row[k + "_0"] = float(e[k][0])
+                row[k + "_end"] = float(e[k][-1])
+            row["energy_0"], row["energy_end"] = float(e["energy"][0]), float(e["energy"][-1])
+            d = r.snapshots.states[-1].get("defects", []) if r.snapshots.states else []
+            row["defects"] = "; ".join(f"{x['charge']:+d} at ({x['x']:.3f}, {x['y']:.3f}, "
+                                      f"{x['z']:.3f})" for x in d)
+            if len(d) == 2:
+                a = np.array([d[0][k] for k in "xyz"])
+                b = np.array([d[1][k] for k in "xyz"])
+                row["defect_angle"] = float(np.degrees(np.arccos(
+                    a @ b / np.linalg.norm(a) / np.linalg.norm(b))))
+            out.append(row)
+            print(f"  {motion} {gauge}: E {row['energy_0']:.5g} -> {row['energy_end']:.5g}, "
+                  f"aspect {row['aspect']:.4f}, {row['wall_s']:.0f} s", flush=True)
+    return out
+
+
 def _fit(rows, deg, jac):
     pts = [(r["dofs"], r["s_per_step"]) for r in rows if r["degree"] == deg
            and r["jacobian"] == jac]
@@ -182,6 +225,8 @@ def main(quick: bool, docs: Path, work: Path):
     hc = hard(work, quick)
     print("time per step", flush=True)
     sc = scaling(work, quick)
+    print("the FO-Helfrich sphere", flush=True)
+    foh = fo_helfrich(work, quick)
     text = [f"# Closed curved surfaces: accuracy, hard cases, time per step\n",
             f"`python3 -m run.bench curved{' --quick' if quick else ''}` on {machine()}, "
             f"1 rank.\n",
@@ -202,6 +247,20 @@ def main(quick: bool, docs: Path, work: Path):
             md_table(sc, ["level", "vertices", "degree", "jacobian", "dofs", "s_per_step",
                           "newton_per_step", "gmres_per_newton", "preconditioner_builds",
                           "compile_s"])]
+    text += ["\n## run/scenes/sphere_fo_helfrich.toml: full and normal motion, material and "
+             "Jaumann\n",
+             "Energy per term at t = 0 and at the end; the final shape (aspect ratio of the "
+             "inertia ellipsoid of the nodes, area with its drift under the penalty, enclosed "
+             "and reduced volume, smallest mesh angle); the defects at the end.\n",
+             md_table(foh, ["motion", "gauge", "t_end", "status", "energy_0", "energy_end",
+                            "E_frank_oseen_0", "E_frank_oseen_end", "E_extrinsic_0",
+                            "E_extrinsic_end", "E_double_well_0", "E_double_well_end",
+                            "E_helfrich_0", "E_helfrich_end", "wall_s"],
+                      float_fmt=".5g"),
+             "",
+             md_table(foh, ["motion", "gauge", "aspect", "area", "area_drift", "volume",
+                            "reduced_volume", "min_angle", "defects", "defect_angle"],
+                      float_fmt=".5g")]
     for deg in (1, 2):
         for jac in ("matrix-free", "assembled"):
             k = _fit(sc, deg, jac)
