@@ -32,6 +32,7 @@ GUARDS = {
     "test_killed_compilation_does_not_break_later_runs": "jitcache.compiling",
     "test_sigint_stops_the_whole_batch": "batch.run_members",
     "test_output_folder_that_disappears": "outdir.check + evolve._finish",
+    "test_energy_log_replaced_by_another_program": "outdir.check (inode of energy.csv)",
     "test_batch_member_name_under_mpirun": "batch.NAME",
 }
 UNCHECKED = [  # cases whose checks are on files, not on an error line

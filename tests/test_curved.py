@@ -581,8 +581,10 @@ def test_serial_equals_two_ranks_on_a_sphere(tmp_path):
 # -- the UFL-derived shape variation against the paper's closed form --------------------------------
 @pytest.mark.parametrize("degree,normal_rate,tangential_rate", [(1, 1.8, 2.2), (2, 3.5, 3.3)])
 def test_helfrich_variation_matches_f_H_on_a_torus(degree, normal_rate, tangential_rate):
-    r"""dE_H/dX[W] = \int f_H n . W dA with f_H = kappa(-Delta_S H - H (H^2 - 4 K)/2) (eq.
-    FOModel, H = k1 + k2 for the outward normal, K = k1 k2): the package's variation (from
+    r"""dE_H/dX[W] = -\int f_H n . W dA with f_H = -kappa(Delta H + H (H^2 - 4 K)/2) of eq.
+    FOModel (V = ... + f_H n). The paper's H has the opposite sign of ours (H = k1 + k2 > 0 on
+    a sphere with the outward normal, H = -H_v . n), and f_H is odd in H, so in our convention
+    dE_H/dX[phi n] = kappa \int (-Delta H - H (H^2 - 4 K)/2) phi dA: the package's variation (from
     ufl.derivative of the Helfrich Lagrangian with the mixed H_v, the velocity functional of
     the flow) against the closed form on the ring torus R = 2, r = 1, where
     H = 1/r + c/(R + r c), K = c/(r (R + r c)), Delta_S H = -R (R c + r)/(r^2 (R + r c)^3)
@@ -608,9 +610,9 @@ def test_helfrich_variation_matches_f_H_on_a_torus(degree, normal_rate, tangenti
         H = 1 / r + c / (R + r * c)
         K = c / (r * (R + r * c))
         lap_H = -R * (R * c + r) / (r ** 2 * (R + r * c) ** 3)
-        f_H = -lap_H - 0.5 * H * (H ** 2 - 4 * K)
+        density = -lap_H - 0.5 * H * (H ** 2 - 4 * K)     # -f_H/kappa in the paper's sign of H
         phi_ufl = 1 + 0.5 * x[0] * x[2] / R
-        exact = scalar(f_H * phi_ufl * p.geo.dA)
+        exact = scalar(density * phi_ufl * p.geo.dA)
         P = p.Vc.tabulate_dof_coordinates()[:, :3]
         rho_n = np.hypot(P[:, 0], P[:, 1])
         er = np.column_stack([P[:, 0] / rho_n, P[:, 1] / rho_n, 0 * rho_n])
@@ -717,3 +719,58 @@ def test_a_degenerating_lagrangian_mesh_stops_cleanly(tmp_path):
     assert float(rows[-1]["t"]) < s["stop"]["t"] and len(rows) > 3
     assert float(rows[0]["min_angle_deg"]) > float(rows[-1]["min_angle_deg"]) >= 25
     assert (r.cwd / "out" / "surface_last.vtu").exists()
+
+
+# -- the FO energy: the tangential part of the variation against eq. FOModel_tangential -----------
+def _gauge_stress(gauge, mu, q):
+    """The paper's table tab:gauge_stress (first row), written out here independently of
+    gauges/vector.py: 0, mu (x) q, -q (x) mu, mu ^ q = (mu (x) q - q (x) mu)/2."""
+    return {"material": None, "upper": ufl.outer(mu, q), "lower": -ufl.outer(q, mu),
+            "jaumann": 0.5 * (ufl.outer(mu, q) - ufl.outer(q, mu))}[gauge]
+
+
+@pytest.mark.parametrize("kind,degree,gauge,rate", [
+    ("sphere", 2, "material", 3.5), ("sphere", 2, "upper", 3.5), ("sphere", 2, "lower", 3.5),
+    ("sphere", 2, "jaumann", 3.5), ("sphere", 1, "material", 1.8),
+    ("ellipsoid", 1, "material", 1.3)])
+def test_fo_variation_tangential_part_matches_FOModel_tangential(kind, degree, gauge, rate):
+    r"""For tangential W, eq. FOModel_tangential (v = div sigma + (dE/dq) nabla q, lambda = 1,
+    V = -dE/dX) says dE/dX[W] = <sigma, nabla W> - <dE/dq, nabla_W q> on a closed surface,
+    sigma the gauge stress. The package's dE/dX (ufl.derivative of the FO energy with its
+    extrinsic part and the double well, plus the injected gauge term of the registry) against
+    the right-hand side built from the discrete q and mu, for a smooth non-symmetric q and W:
+    measured relative differences P2 sphere 6.8e-3, 5.0e-4, 3.3e-5 (material), P1 sphere
+    0.36, 0.084, 0.020, P1 ellipsoid 0.33, 0.13, 0.036."""
+    from run.compose import build_problem, set_initial_state
+    keys = {"radius": 1.0} if kind == "sphere" else {"axes": [1.0, 1.0, 1.6]}
+    scale = np.array([1.0, 1.0, 1.0]) if kind == "sphere" else np.array([1.0, 1.0, 1.6 ** 2])
+    a = np.array([0.3, -0.5, 0.8])
+    err, h = [], []
+    for lv in (1, 2, 3):
+        sc = curved_scene(surface={"kind": kind, "refinement": lv, "geometry_degree": degree,
+                                   **keys},
+                          field={"initial": ["1", "0.3*z", "0.8*x"]},
+                          energy={"K": 0.1, "omega": 1.0}, flow={"gauge": gauge},
+                          discretization={"degree": degree})
+        p = build_problem(sc)
+        set_initial_state(p, sc)
+        b = fem_petsc.assemble_vector(p._forms["L_V"])     # -dE/dX[w] (lambda = 1)
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        X = p.Vc.tabulate_dof_coordinates()[:, :3]
+        n = X / scale
+        n /= np.linalg.norm(n, axis=1)[:, None]
+        W = fem.Function(p.Vc)
+        W.x.array[:] = ((1 + 0.5 * X[:, [0]] * X[:, [1]]) * (a - (n @ a)[:, None] * n)
+                        ).reshape(-1)
+        W.x.scatter_forward()
+        lhs = -b.dot(compat.petsc_vec(W))
+        geo, q, mu = p.geo, p.flow.parts["q"], p.flow.parts["mu"]
+        rhs_form = -ufl.dot(mu, geo.P_field * geo.grad_S(q) * W) * geo.dA
+        sigma = _gauge_stress(gauge, mu, q)
+        if sigma is not None:
+            nabla_W = geo.P_field * geo.grad_S(W) * geo.P_field
+            rhs_form = rhs_form + ufl.inner(sigma, nabla_W) * geo.dA
+        rhs = scalar(rhs_form)
+        err.append(abs(lhs - rhs) / abs(rhs))
+        h.append(p.surface.h)
+    assert min(orders(err, h)) > rate, (err, orders(err, h))
