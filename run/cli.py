@@ -90,6 +90,27 @@ def _where(exc: BaseException) -> str:
     return f"{Path(f.filename).name}:{f.lineno}" if f else "?"
 
 
+def _let_rank0_speak(ctx, timeout: float = 5.0):
+    """Before a non-zero exit under MPI: the launcher ends the whole job as soon as one rank
+    exits with an error, so a rank that is not 0 waits (a non-blocking barrier, at most
+    ``timeout`` s: the other ranks may be elsewhere) until rank 0 has printed its line. Seen
+    with Open MPI 5: rank 1 exited with 2 first and rank 0's message was lost."""
+    import time as _time
+    if ctx.comm is None:
+        if _env_rank() != 0:
+            _time.sleep(1.0)   # before MPI started: no communicator to wait on
+        return
+    if ctx.comm.size == 1:
+        return
+    try:
+        req = ctx.comm.Ibarrier()
+        end = _time.monotonic() + timeout
+        while not req.Test() and _time.monotonic() < end:
+            _time.sleep(0.01)
+    except Exception:   # noqa: BLE001 - best effort on the way out
+        pass
+
+
 def _abort_others(ctx, code: int):
     """Under MPI, make sure no rank is left waiting in a collective."""
     if ctx.comm is not None and ctx.comm.size > 1:
@@ -130,9 +151,12 @@ def _guarded(body, prog, ctx) -> int:
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(code)
+        if code != 0:
+            _let_rank0_speak(ctx)
         return code
     except signals.Interrupted as e:
         say(ctx, f"{prog}: stopped by {signals.name(e.signum)} before the run started")
+        _let_rank0_speak(ctx, timeout=1.0)
         return signals.exit_code(e.signum)
     except KeyboardInterrupt:
         say(ctx, f"{prog}: interrupted before the run started")
