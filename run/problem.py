@@ -512,10 +512,18 @@ class GradientFlow:
         if omin <= tangle_tol:
             at = ", ".join(f"{w:.3g}" for w in where)
             coords = "(y1, y2)" if len(where) == 2 else "(x, y, z)"
+            if "q" in self.names:
+                why = ("the total-Lagrangian mesh tangles here (physical material folding of "
+                       "this gauge/time-derivative model, see README)")
+            else:
+                # no field: a geometric flow that shrinks the surface (MCF near extinction)
+                # or compresses its parameterization
+                why = (f"the surface has shrunk or its cells are compressed {1 / omin:.0f}:1 "
+                       "here (a geometric flow near extinction, or tangential compression "
+                       "of the mesh); lower output.tangle_tol to go further")
             raise RunStopped(
                 "tangled",
-                f"the surface parameterization folds at t={t:.6g}: the oriented area ratio "
-                f"det(dX/dY) reached {omin:.3g} <= {tangle_tol:g} near {coords}=({at}); the "
-                "total-Lagrangian mesh tangles here (physical material folding of this "
-                "gauge/time-derivative model, see README)", t)
+                f"the surface parameterization {'folds' if 'q' in self.names else 'degenerates'}"
+                f" at t={t:.6g}: the oriented area ratio det(dX/dY) reached {omin:.3g} <= "
+                f"{tangle_tol:g} near {coords}=({at}); " + why, t)
         return omin

@@ -143,7 +143,9 @@ def scaling(work: Path, quick: bool) -> list[dict]:
         for jac in ("matrix-free", "assembled"):
             if jac == "assembled" and (lv, deg) not in ((3, 1), (4, 1), (3, 2)):
                 continue
-            sc = make(surface={"kind": "sphere", "refinement": lv},
+            # P2 unknowns on curved (6-node) triangles: on flat ones the P2 curvature of the
+            # facets oscillates (E_H 2.5x too large at t = 0, docs/curved.md)
+            sc = make(surface={"kind": "sphere", "refinement": lv, "geometry_degree": deg},
                       field={"initial": ["1", "0", "0.8*x"]},
                       energy={"K": 0.1, "omega": 1.0, "kappa": 0.1},
                       flow={"gauge": "jaumann"}, constraints={"area": True},
