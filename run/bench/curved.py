@@ -28,6 +28,27 @@ from .hard import analyse
 QUIET = {"vtk": False, "plots": False, "progress": 1e9, "times": []}
 
 
+def resumable(sc: dict, out: Path):
+    """run(sc, out), or with GAUGEFLOW_BENCH_RESUME=1 the finished run already in ``out``
+    (same scene, completed or stopped): a long benchmark cut short is finished without
+    recomputing its cases."""
+    import json
+    import os
+    from types import SimpleNamespace
+    from run.errors import RunStopped
+    f = Path(out) / "summary.json"
+    if os.environ.get("GAUGEFLOW_BENCH_RESUME") == "1" and f.exists():
+        s = json.loads(f.read_text())
+        if s.get("scene") == json.loads(json.dumps(sc)) and s.get("status") in (
+                "completed", "stopped") and "total" in s.get("wall_time_s", {}) and \
+                (s.get("stop") or {}).get("kind") != "killed":
+            stop = RunStopped(s["stop"]["kind"], s["stop"]["message"], s["stop"].get("t")) \
+                if s.get("stop") else None
+            return SimpleNamespace(out=out, summary=s, status=s["status"], stop=stop,
+                                   bench_wall=s["wall_time_s"]["total"], problem=None)
+    return run(sc, out)
+
+
 def make(**sections) -> dict:
     data = {"output": dict(QUIET)}
     for sec, table in sections.items():
@@ -52,7 +73,7 @@ def accuracy(work: Path, quick: bool) -> list[dict]:
             sc = make(**_sphere(lv, gdeg, deg, field={"kind": "none"}, energy={"sigma": 1.0},
                                 time={"t_end": 0.2, "dt": 5e-4, "adaptive": False,
                                       "scheme": "bdf2"}))
-            r = run(sc, work / f"mcf_l{lv}_g{gdeg}_p{deg}")
+            r = resumable(sc, work / f"mcf_l{lv}_g{gdeg}_p{deg}")
             e = read_energy_csv(Path(r.out) / "energy.csv")
             rows.append({"flow": "MCF", "level": lv, "geometry": gdeg, "degree": deg,
                          "dofs": r.summary["dofs"],
@@ -66,7 +87,7 @@ def accuracy(work: Path, quick: bool) -> list[dict]:
         for lv in levels:
             sc = make(**_sphere(lv, gdeg, deg, field={"kind": "none"}, energy={"kappa": 1.0},
                                 time={"t_end": 0.1, "dt": 1e-4, "dt_max": 0.02}))
-            r = run(sc, work / f"willmore_l{lv}_g{gdeg}_p{deg}")
+            r = resumable(sc, work / f"willmore_l{lv}_g{gdeg}_p{deg}")
             e = read_energy_csv(Path(r.out) / "energy.csv")
             target = 8 * math.pi
             rows.append({"flow": "Willmore", "level": lv, "geometry": gdeg, "degree": deg,
@@ -121,11 +142,12 @@ def hard(work: Path, quick: bool) -> list[dict]:
     out = []
     for name, what, sections in hard_cases(quick):
         t0 = time.perf_counter()
-        r = run(make(**sections), work / ("hard_" + name.replace(" ", "_").replace("/", "_")
+        r = resumable(make(**sections), work / ("hard_" + name.replace(" ", "_").replace("/", "_")
                                           .replace(",", "")))
         a = analyse(r)
         e = read_energy_csv(Path(r.out) / "energy.csv")
-        a.update(case=name, what=what, wall_s=time.perf_counter() - t0,
+        a.update(case=name, what=what, wall_s=getattr(r, "bench_wall",
+                                                      time.perf_counter() - t0),
                  min_angle=float(np.min(e["min_angle_deg"])) if "min_angle_deg" in e else None,
                  stop=(r.stop.args[1] if r.stop is not None and len(r.stop.args) > 1
                        else (str(r.stop) if r.stop else "")))
@@ -137,11 +159,12 @@ def hard(work: Path, quick: bool) -> list[dict]:
 
 # -- 3. time per step --------------------------------------------------------------------------------
 def scaling(work: Path, quick: bool) -> list[dict]:
-    cases = [(3, 1), (4, 1), (3, 2)] if quick else [(3, 1), (4, 1), (5, 1), (3, 2), (4, 2)]
+    # (level 4 with P2, 184 000 unknowns, took 12 GB for its LU and minutes per factorization)
+    cases = [(3, 1), (4, 1), (3, 2)] if quick else [(3, 1), (4, 1), (5, 1), (2, 2), (3, 2)]
     out = []
     for lv, deg in cases:
         for jac in ("matrix-free", "assembled"):
-            if jac == "assembled" and (lv, deg) not in ((3, 1), (4, 1), (3, 2)):
+            if jac == "assembled" and (lv, deg) not in ((3, 1), (4, 1), (2, 2), (3, 2)):
                 continue
             # P2 unknowns on curved (6-node) triangles: on flat ones the P2 curvature of the
             # facets oscillates (E_H 2.5x too large at t = 0, docs/curved.md)
@@ -151,7 +174,7 @@ def scaling(work: Path, quick: bool) -> list[dict]:
                       flow={"gauge": "jaumann"}, constraints={"area": True},
                       discretization={"degree": deg}, solver={"jacobian": jac},
                       time={"t_end": 5e-3, "dt": 1e-3, "adaptive": False})
-            r = run(sc, work / f"step_l{lv}_p{deg}_{jac}")
+            r = resumable(sc, work / f"step_l{lv}_p{deg}_{jac}")
             s = r.summary
             c = s["counters"]
             steps = max(c["steps"], 1)
