@@ -83,13 +83,15 @@ class GradientFlow:
         # applied matrix-free
         self.c = [fem.Constant(mesh, PETSc.ScalarType(0.0)) for _ in self.constraints]
         self._Q_forms = [cst.form(self.geo) for cst in self.constraints]
-        for c, Q in zip(self.c, self._Q_forms):
-            F = F + self.lam * c * partial(Q, self.y, self.flow.blocks, u=self.flow.blocks.split(v)["u"])
-        self.F_form = F
+        # dQ_i/dX[W] in the u-block of the state's test function (also the rank-one vectors
+        # of run.stepper)
+        self.dQ_forms = [partial(Q, self.y, self.flow.blocks, u=self.flow.blocks.split(v)["u"])
+                         for Q in self._Q_forms]
         by_block = dict(self.flow.by_block)
-        for c, Q in zip(self.c, self._Q_forms):
-            by_block["u"] = by_block["u"] + self.lam * c * partial(
-                Q, self.y, self.flow.blocks, u=self.flow.blocks.split(v)["u"])
+        for c, dQ in zip(self.c, self.dQ_forms):
+            F = F + self.lam * c * dQ
+            by_block["u"] = by_block["u"] + self.lam * c * dQ
+        self.F_form = F
         if self.geo.codim == 0:
             J = [ufl.derivative(F, self.y, dy) + self.shift * ufl.derivative(F, self.ydot, dy)]
         else:

@@ -68,16 +68,6 @@ def _pair(kind, check=None):
     return f
 
 
-def _expressions(v):
-    if not isinstance(v, list) or len(v) != 2:
-        return "must be a list of two expressions (one per Cartesian component)"
-    for i, e in enumerate(v):
-        try:
-            Expression(e)
-        except ExpressionError as err:
-            return f"component {i + 1}: {err}"
-    return None
-
 
 def _times(v):
     if not isinstance(v, list) or not all(isinstance(x, (int, float)) and not isinstance(x, bool)

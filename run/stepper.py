@@ -70,18 +70,14 @@ class TimeStepper:
         defaults = dict(petsc_options.DEFAULT_PETSC)
         solver = petsc_options.lu_solver_type()
         self.rank_one = None
-        if p.constraints:
-            from forms.variations import partial
-            import ufl
-            v = ufl.TestFunction(p.W)
-            self._dQ = [compat.compile_form(partial(Q, p.y, p.flow.blocks,
-                                                    u=p.flow.blocks.split(v)["u"]))
-                        for Q in p._Q_forms]
+        if p.constraints and not self.matrix_free:
+            # (the matrix-free operator differences the whole residual, constraints included)
+            self._dQ = [compat.compile_form(dQ) for dQ in p.dQ_forms]
             self.rank_one = _RankOne(self._Jmat)
             self.rank_one.vecs = [fem_petsc.create_vector(f) for f in self._dQ]
         if self.reuse == 1 and self.rank_one is None:
             defaults["ksp_type"] = "preonly"
-        if self.rank_one is not None:
+        if p.constraints:
             # a stiff penalty dominates the residual norm: the first Newton step raises it on
             # its way to the solution, and backtracking on that norm crawls (16 damped
             # iterations instead of 4 on sphere_fo_helfrich); full Newton steps, and the time
