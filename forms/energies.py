@@ -73,7 +73,29 @@ def _value(c):
         return float(v.ravel()[0])
 
 
-class FrankOseenElastic(EnergyTerm):
+class Elastic(EnergyTerm):
+    r"""L/2 \int_S |nabla q|^2 dmu, the one-constant elastic energy of a field of any kind
+    (forms.fields): the covariant derivative nabla q = P grad_S(P q) P of a vector,
+    P (x) P grad_S(P q P) of a 2-tensor (P = P_h on curved surfaces), grad_S f of a scalar.
+    For Q-tensors this is the intrinsic part of the surface Landau-de Gennes elastic energy
+    (Nitschke et al. 2018, F_d with beta = 0: L/2 (|nabla q|^2 + 2 |B q|^2); the rest is
+    ``ExtrinsicCurvature``)."""
+
+    name = "elastic"
+    formula = "L/2 |nabla q|^2"
+    needs = ("field", "normal_field")
+    coefficient = "L"
+
+    def __init__(self, L):
+        super().__init__(**{self.coefficient: L})
+        self.K = L
+
+    def density(self, geo, q):
+        from .fields import of
+        return 0.5 * self.K * of(geo).gradient_norm2(geo, q)
+
+
+class FrankOseenElastic(Elastic):
     r"""E_nabla = K/2 \int_S |nabla q|^2 dmu with the covariant derivative
     nabla q = P grad_S(P q) P (P = P_h on curved surfaces).
 
@@ -82,57 +104,87 @@ class FrankOseenElastic(EnergyTerm):
 
     name = "frank_oseen"
     formula = "K/2 |nabla q|^2"
-    needs = ("field", "normal_field")
+    coefficient = "K"
 
-    def __init__(self, K):
-        super().__init__(K=K)
-        self.K = K
 
-    def density(self, geo, q):
-        if geo.codim == 0:
-            Dq = geo.grad_S(q)
-            return 0.5 * self.K * ufl.inner(Dq, Dq)
-        # |P_h grad_S(P_h q)|^2 = tr(A g^{-1} A^T) with A = P_h d_xi(P_h q)
-        A = geo.tangential_left(geo.d_xi(geo.tangential(q)))
-        return 0.5 * self.K * geo.gradient_inner(A, A)
+class Gradient(Elastic):
+    r"""K/2 \int_S |grad_S f|^2 dmu, the gradient part of a Ginzburg-Landau energy of a
+    scalar field f (with ``DoubleWell``: K/2 |grad f|^2 + omega/4 (f^2 - 1)^2)."""
+
+    name = "gradient"
+    formula = "K/2 |grad_S f|^2"
+    coefficient = "K"
+    needs = ("field",)
 
 
 class ExtrinsicCurvature(EnergyTerm):
-    r"""K/2 \int_S |II q|^2 dmu, the extrinsic part of the one-constant Frank-Oseen energy
-    (E_R of §sec:example_vector; with E_nabla it is the extrinsic distortion energy
-    K/2 ||grad_S q||^2, Morris 2022). For a tangential field n.d_i q = -q.d_i n, so
-    II q = n^T grad_S q: the term is K/2 |n_h^T grad_S(P_h q)|^2, with first derivatives of
-    the continuous normal field only. On a sphere of radius R: K/(2 R^2) \int |q|^2."""
+    r"""K/2 \int_S (|grad_S q|^2 - |nabla q|^2) dmu: the normal parts of the surface
+    derivative of the Cartesian components, i.e. the curvature terms of the extrinsic
+    one-constant energy K/2 ||grad_S q||^2.
+
+    vector (E_R of §sec:example_vector, Morris 2022): K/2 |II q|^2, since n.d_i q = -q.d_i n;
+    on a sphere of radius R: K/(2 R^2) \int |q|^2.
+    2-tensor: K/2 (|II q|^2 + |q II|^2) (the slots n^T d q and d q n; n^T d q n = 0), which
+    for a symmetric q is K |B q|^2, the term 2 |B q|^2 of the thin-film Landau-de Gennes
+    energy (Nitschke et al. 2018, beta = 0); on a sphere of radius R: K/R^2 \int |q|^2.
+    Written with n_h^T d_xi(P_h q ...) (first derivatives of the continuous normal only)."""
 
     flat = False
     name = "extrinsic"
     formula = "K/2 |II q|^2"
     needs = ("field", "normal_field")
 
-    def __init__(self, K):
+    def __init__(self, K, order: int = 1):
         super().__init__(K=K)
         self.K = K
+        if order == 2:
+            self.formula = "K/2 (|II q|^2 + |q II|^2)"
 
     def density(self, geo, q):
-        a = ufl.dot(geo.n_field, geo.d_xi(geo.tangential(q)))   # n_h^T d_xi(P_h q)
-        return 0.5 * self.K * ufl.dot(ufl.dot(a, geo.g_inv), a)
+        from .fields import of
+        return 0.5 * self.K * of(geo).extrinsic_norm2(geo, q)
 
 
 class DoubleWell(EnergyTerm):
-    r"""omega/4 \int_S (|q|^2 - 1)^2 dmu (the potential part of E_R, §sec:example_vector)."""
+    r"""omega/4 \int_S (|q|^2 - 1)^2 dmu (the potential part of E_R, §sec:example_vector; the
+    double well of a Ginzburg-Landau energy for a scalar field)."""
 
     name = "double_well"
     formula = "omega/4 (|q|^2 - 1)^2"
     needs = ("field", "normal_field")
 
-    def __init__(self, omega):
+    def __init__(self, omega, tangential: bool = True):
         super().__init__(omega=omega)
         self.omega = omega
+        if not tangential:     # a scalar field: no tangent space, no normal field needed
+            self.needs = ("field",)
 
     def density(self, geo, q):
-        qt = geo.tangential(q)
-        s = ufl.inner(qt, qt) - 1.0
+        from .fields import of
+        s = of(geo).norm2(geo, q) - 1.0
         return 0.25 * self.omega * s * s
+
+
+class Landau(EnergyTerm):
+    r"""\int_S a/2 tr q^2 + c/4 (tr q^2)^2 dmu: the Landau (thermotropic) bulk terms of a
+    surface Q-tensor (Nitschke et al. 2018, F_t with beta = 0: a tr q^2 + c tr q^4, and
+    tr q^4 = (tr q^2)^2/2 for a trace-free 2x2 q: the same terms with a -> a/2, c -> c/4).
+    tr q^2 = |q|^2 for symmetric q; for a general 2-tensor |q|^2 (the Frobenius norm) is
+    used. With q = S (d (x) d - P/2), |q|^2 = S^2/2: for a < 0 the minimum is at
+    S^2 = -2 a/c; for a > 0 the isotropic state q = 0 is the only minimum (melting)."""
+
+    name = "landau"
+    formula = "a/2 tr q^2 + c/4 (tr q^2)^2"
+    needs = ("field", "normal_field")
+
+    def __init__(self, a, c):
+        super().__init__(a=a, c=c)
+        self.a, self.c = a, c
+
+    def density(self, geo, q):
+        from .fields import of
+        t = of(geo).norm2(geo, q)
+        return 0.5 * self.a * t + 0.25 * self.c * t * t
 
 
 class SurfaceTension(EnergyTerm):
@@ -245,6 +297,9 @@ class Energy:
 # Registry of terms a scene can ask for: scene key -> (term class, coefficient key).
 TERMS = {
     "frank_oseen": (FrankOseenElastic, "K"),
+    "elastic": (Elastic, "L"),
+    "gradient": (Gradient, "K"),
+    "landau": (Landau, ("a", "c")),
     "extrinsic": (ExtrinsicCurvature, "K"),
     "double_well": (DoubleWell, "omega"),
     "helfrich": (Helfrich, "kappa"),

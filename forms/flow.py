@@ -37,8 +37,8 @@ from dataclasses import dataclass, field as dc_field
 
 import ufl
 
-from gauges import vector as vgauges
 from . import auxiliary
+from .fields import KINDS
 from .geometry import SurfaceGeometry
 from .variations import Blocks, partial
 
@@ -58,14 +58,20 @@ class FlowModel:
     normal_penalty: float = 1e4         # beta of the "normal" metric
     fixed_normal: object = None         # n_h on a fixed curved surface (a Function)
     aux: list = dc_field(default_factory=list)
+    kind: object = None                 # forms.fields kind of the field (default: vector)
+
+    def __post_init__(self):
+        if self.kind is None:
+            self.kind = KINDS["vector"]
 
     def block_list(self):
         out = []
         if self.motion != "none":
             out.append(("u", self.m, "displacement X - Y"))
         if self.field:
-            out += [("q", self.m, "field (Cartesian components)"),
-                    ("mu", self.m, "molecular field ~ dE/dq")]
+            k = self.kind.size(self.m)
+            out += [("q", k, f"{self.kind.description}, Cartesian components"),
+                    ("mu", k, "molecular field ~ dE/dq")]
         for a in self.aux:
             out += a.blocks(self.m)
         return out
@@ -87,9 +93,12 @@ class FlowForms:
     model: FlowModel = None
 
 
-def split_state(y, blocks: Blocks):
+def split_state(y, blocks: Blocks, kind=None, m=None):
+    """(u, q, mu) of a state; with a kind, q and mu as fields of the kind."""
     b = blocks.split(y)
-    return b["u"], b["q"], b["mu"]
+    if kind is None:
+        return b["u"], b["q"], b["mu"]
+    return b["u"], kind.value(b["q"], m), kind.value(b["mu"], m)
 
 
 def metric(model: FlowModel, geo, V, W):
@@ -115,11 +124,14 @@ def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
     blocks = Blocks([(n, k) for n, k, _ in names])
     parts, rates, tests = blocks.split(y), blocks.split(ydot), blocks.split(v)
     u = parts.get("u")
-    q = parts.get("q")
+    kind, m = model.kind, model.m
+    fam = kind.family
+    q = kind.value(parts["q"], m) if "q" in parts else None
     nh = parts.get("nh", model.fixed_normal)
     geo = SurfaceGeometry(mesh, chart, u, quadrature_degree,
                           normal_field=nh if chart.m - chart.surface_dim > 0 else None)
     geo.aux = {"H": parts.get("H")}
+    geo.field_kind = kind
     dA = geo.dA
     lam = mobility
     energy = model.energy
@@ -157,29 +169,33 @@ def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
                       else f"<V, W> + {model.normal_penalty:g} <P V, P W> (normal motion: "
                       "tangential velocity penalized)")
     if q is not None:
-        mu = parts["mu"]
-        r, s = tests["q"], tests["mu"]
+        mu = kind.value(parts["mu"], m)
+        r, s = kind.value(tests["q"], m), kind.value(tests["mu"], m)
         if u is not None:
-            inj = vgauges.injected_gauge_term(model.gauge, geo, mu, q, tests["u"])
+            inj = fam.injected_gauge_term(model.gauge, geo, mu, q, tests["u"])
             if inj is not None:
                 F += add("u", lam * inj * dA)
                 active.append(f"gauge term lambda <mu, Psi[W] q>, Psi of the {model.gauge.label}")
-        Dq = geo.tangential(rates["q"]) if geo.codim == 0 else rates["q"]
+        Dq = kind.value(rates["q"], m)
         if u is not None:
-            conv = vgauges.convective_term(model.time_derivative, geo, q, rates["u"])
+            conv = fam.convective_term(model.time_derivative, geo, q, rates["u"])
             if conv is not None:
                 Dq = Dq - conv
                 active.append(f"-Phi[V] q of the {model.time_derivative.label}")
         ndot = normal_rate(geo, parts, rates)
-        if ndot is not None:
-            Dq = Dq + ufl.dot(q, ndot) * geo.n_field
-            active.append("(q . d/dt n_h) n_h (keeps q tangential as the surface turns)")
+        corr = None if ndot is None else kind.tangency_correction(q, geo.n_field, ndot)
+        if corr is not None:
+            Dq = Dq + corr
+            active.append("tangency correction of the rate (keeps q tangential to n_h as "
+                          "the surface turns)")
         # P_h^T P_h mu rather than P_h mu: P_h = I - n_h n_h is a projector only up to
         # O(h^2) (n_h is not normalized), and with P_h^2 the semi-discrete rate is exactly
         # <mu, dq/dt> = -lambda ||P_h mu||^2 <= 0 (energy_rate_terms); with P_h alone it was
         # -lambda <mu, P_h mu>, which differs from ||P_h mu||^2 by (1 - |n_h|^2)(n_h . mu)^2
         # and is not sign-definite (0.15 % of the rate on the fixed sphere at level 1)
-        mu_t = mu if geo.codim == 0 else geo.P_field * (geo.P_field * mu)
+        # (for 2-tensors Pi^* Pi with Pi = P_h . P_h or the Q-tensor projection, the same
+        # argument: forms.fields)
+        mu_t = mu if geo.codim == 0 else kind.project_adjoint(geo, kind.project(geo, mu))
         F += add("q", ufl.inner(Dq + lam * mu_t, r) * dA)
         F += add("mu", ufl.inner(mu, s) * dA)
         active.append("<D_t q + lambda mu, r>, <mu, s> - dE/dq[s] (mixed molecular field)")
@@ -202,7 +218,9 @@ def velocity_functional(flow: FlowForms, W, mobility, y):
     geo, parts, model = flow.geo, flow.parts, flow.model
     L = -mobility * partial(flow.lagrangian, y, flow.blocks, u=W)
     if "q" in parts:
-        inj = vgauges.injected_gauge_term(model.gauge, geo, parts["mu"], parts["q"], W)
+        kind, m = model.kind, model.m
+        inj = kind.family.injected_gauge_term(model.gauge, geo, kind.value(parts["mu"], m),
+                                              kind.value(parts["q"], m), W)
         if inj is not None:
             L += -mobility * inj * geo.dA
     return L
@@ -224,13 +242,16 @@ def energy_rate_terms(flow: FlowForms, V, ndot=None):
         out["V2"] = metric(model, geo, V, V) * geo.dA
     if "q" not in parts:
         return out
-    q, mu = parts["q"], parts["mu"]
-    mu_t = mu if geo.codim == 0 else geo.P_field * mu
+    kind, m = model.kind, model.m
+    q, mu = kind.value(parts["q"], m), kind.value(parts["mu"], m)
+    mu_t = mu if geo.codim == 0 else kind.project(geo, mu)
     out["mu2"] = ufl.inner(mu_t, mu_t) * geo.dA
     if V is not None:
-        M = vgauges.rate_mismatch_operator(model.gauge, model.time_derivative, geo, V)
+        M = kind.family.rate_mismatch(model.gauge, model.time_derivative, geo, q, V)
         if M is not None:
-            out["extra"] = ufl.inner(mu, M * q) * geo.dA
+            out["extra"] = ufl.inner(mu, M) * geo.dA
     if ndot is not None and "nh" in parts:
-        out["tangency"] = -ufl.dot(q, ndot) * ufl.dot(geo.n_field, mu) * geo.dA
+        corr = kind.tangency_correction(q, geo.n_field, ndot)
+        if corr is not None:
+            out["tangency"] = -ufl.inner(corr, mu) * geo.dA
     return out

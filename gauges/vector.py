@@ -109,3 +109,9 @@ def rate_mismatch_operator(gauge: VectorTransport, time_derivative: VectorTransp
     if Psi is None:
         return Phi
     return Phi - Psi
+
+
+def rate_mismatch(gauge: VectorTransport, time_derivative: VectorTransport, geo, q, V):
+    r"""(Phi - Psi)[X, V] q (eq:dissipation), None for consistent pairs."""
+    M = rate_mismatch_operator(gauge, time_derivative, geo, V)
+    return None if M is None else M * q

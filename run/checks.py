@@ -89,10 +89,20 @@ class WellPosed:
                 f"flow.gauge = {f['gauge']} with flow.time_derivative = {f['time_derivative']} "
                 f"is ill-posed at t={t_new:.6g}: the linearized flow grows short waves like "
                 f"exp(lambda K k^4 c t) with c = {-w:.3g} |q|^2 > 0 near (y1, y2) = "
-                f"({where[0]:.3g}, {where[1]:.3g}) (c = (q.n)^2 for a wave along n, "
+                f"({where[0]:.3g}, {where[1]:.3g}) ({self._why()}, "
                 "run/stability.py), so the finer the mesh the sooner it blows up and no result "
                 "could be trusted; use a consistent pair, or set flow.check_well_posed = false "
                 "to watch the blow-up", t_new)
+
+
+    def _why(self):
+        k = self.run.problem.kind
+        if k.order == 1:
+            return "c = (q.n)^2 for a wave along n"
+        if k.name == "qtensor":
+            return ("on Q-tensors the upper-upper and lower-lower transports differ by the "
+                    "area dilation, +-(div V) q, and their product feeds -|q|^2 back")
+        return "the transport of the time derivative against the gauge's"
 
 
 class MaxSteps:

@@ -9,10 +9,10 @@ from mpi4py import MPI
 
 from forms import auxiliary
 from forms.constraints import CONSTRAINTS
-from forms.energies import (DoubleWell, Energy, ExtrinsicCurvature, FrankOseenElastic, Helfrich,
-                            SurfaceTension)
+from forms.energies import (DoubleWell, Elastic, Energy, ExtrinsicCurvature, FrankOseenElastic,
+                            Gradient, Helfrich, Landau, SurfaceTension)
+from forms.fields import KINDS, qtensor_from_director
 from forms.flow import FlowModel
-from gauges.vector import GAUGES, TIME_DERIVATIVES
 from . import surfaces
 from .errors import InputError
 from .expr import Expression
@@ -43,12 +43,24 @@ def build_energy(scene: dict, const=float):
     on curved surfaces."""
     e = scene["energy"]
     terms = []
-    if has_field(scene):
+    kind = scene["field"]["kind"]
+    if kind == "vector":
         K = const(e["K"])
         terms.append(FrankOseenElastic(K))
         if not is_flat(scene):
             terms.append(ExtrinsicCurvature(K))
         terms.append(DoubleWell(const(e["omega"])))
+    elif kind == "scalar":
+        # Ginzburg-Landau: K/2 |grad f|^2 + omega/4 (f^2 - 1)^2 (a scalar has no extrinsic
+        # part: grad_S f is tangential)
+        terms += [Gradient(const(e["K"])), DoubleWell(const(e["omega"]), tangential=False)]
+    elif kind in ("tensor", "qtensor"):
+        # one-constant L/2 |grad_S q|^2 = intrinsic + extrinsic part, Landau bulk terms
+        Lc = const(e["L"])
+        terms.append(Elastic(Lc))
+        if not is_flat(scene):
+            terms.append(ExtrinsicCurvature(Lc, order=2))
+        terms.append(Landau(const(e["a"]), const(e["c"])))
     if e["kappa"] > 0:
         terms.append(Helfrich(const(e["kappa"]), const(e["H0"]) if e["H0"] != 0 else 0.0))
     if e["sigma"] > 0:
@@ -61,6 +73,8 @@ def build_model(scene: dict, energy, m: int) -> FlowModel:
     scene with it before anything is allocated)."""
     f = scene["flow"]
     field = has_field(scene)
+    kind = KINDS[scene["field"]["kind"]] if field else KINDS["vector"]
+    fam = kind.family
     moving = f["motion"] != "none"
     aux = []
     if not is_flat(scene):
@@ -69,10 +83,11 @@ def build_model(scene: dict, energy, m: int) -> FlowModel:
             aux.append(auxiliary.ProjectedNormal(moving))
         if "mean_curvature" in needs:
             aux.append(auxiliary.MeanCurvatureVector())
-    return FlowModel(energy=energy, gauge=GAUGES[f["gauge"]] if field else None,
-                     time_derivative=TIME_DERIVATIVES[f["time_derivative"]] if field else None,
+    return FlowModel(energy=energy, gauge=fam.GAUGES[f["gauge"]] if field else None,
+                     time_derivative=fam.TIME_DERIVATIVES[f["time_derivative"]] if field
+                     else None,
                      motion=f["motion"], field=field, m=m, normal_penalty=NORMAL_PENALTY,
-                     aux=aux)
+                     aux=aux, kind=kind)
 
 
 def unknowns_per_node(scene: dict) -> int:
@@ -161,44 +176,61 @@ def _expr_fn(exprs, flat, Lx=1.0, Ly=1.0):
     return lambda p: np.column_stack([e(p[:, 0], p[:, 1], z=p[:, 2]) for e in exprs])
 
 
+def _check_block(problem, block, name, given, mismatch, Lx, Ly):
+    if not problem.finite():
+        raise InputError(f"{name} = {show(given)} evaluates to NaN or inf on the mesh")
+    scale = max(1.0, float(problem.comm.allreduce(
+        np.max(np.abs(problem.block(block)), initial=0.0), op=MPI.MAX)))
+    if mismatch > 1e-9 * scale:
+        raise InputError(f"{name} = {show(given)} is not periodic on the "
+                         f"{Lx:g} x {Ly:g} rectangle (values differ by {mismatch:.3g} "
+                         "across the identified sides)")
+
+
 def set_initial_state(problem, scene: dict):
     """u0, q0 from the scene's expressions (q0 projected onto the tangent space and perturbed
     by field.noise), then every algebraic block consistently (run.problem.consistent_start).
     Non-periodic, non-finite or tangling initial data are InputErrors."""
     flat = is_flat(scene)
     Lx, Ly = scene["surface"]["size"]
-    items = []
     if problem.has("u"):
-        items.append(("u", ("surface", "displacement")))
-    if problem.has("q"):
-        items.append(("q", ("field", "initial")))
-    for block, key in items:
-        if block == "q" and problem.has("nh"):
-            problem.project_normal()      # the field's tangent space comes from the surface
-        given = scene[key[0]][key[1]]
+        given = scene["surface"]["displacement"]
         fn = _expr_fn([Expression(e) for e in given], flat, Lx, Ly)
-        if block == "q" and scene["field"]["noise"] > 0:
-            base, amp, seed = fn, scene["field"]["noise"], scene["field"]["seed"]
-            fn = lambda p, base=base: base(p) + amp * point_noise(p, seed, p.shape[1] if flat  # noqa
-                                                                  else 3)[:, :problem.m]
-        name = ".".join(key)
         with np.errstate(all="ignore"):   # non-finite values are reported below, in words
-            mismatch = problem.set_block_from_points(block, fn)
-        if not problem.finite():
-            raise InputError(f"{name} = {show(given)} evaluates to NaN or inf on the mesh")
-        scale = max(1.0, float(problem.comm.allreduce(
-            np.max(np.abs(problem.block(block)), initial=0.0), op=MPI.MAX)))
-        if mismatch > 1e-9 * scale:
-            raise InputError(f"{name} = {show(given)} is not periodic on the "
-                             f"{Lx:g} x {Ly:g} rectangle (values differ by {mismatch:.3g} "
-                             "across the identified sides)")
-        if block == "q" and not flat:
-            problem.tangential_projection("q")
-            qn = problem.comm.allreduce(float(np.max(np.linalg.norm(problem.block("q"), axis=1),
-                                                     initial=0.0)), op=MPI.MAX)
-            if qn == 0.0:
-                raise InputError(f"field.initial = {show(given)} has no tangential part on "
-                                 "this surface (it is zero or normal everywhere)")
+            mismatch = problem.set_block_from_points("u", fn)
+        _check_block(problem, "u", "surface.displacement", given, mismatch, Lx, Ly)
+    if problem.has("q"):
+        fld = scene["field"]
+        if problem.has("nh"):
+            problem.project_normal()      # the field's tangent space comes from the surface
+        director = bool(fld["director"]) and not fld["initial"]
+        if director:
+            given, name = {"director": fld["director"], "order": fld["order"]}, "field.director"
+            exprs = list(fld["director"]) + [fld["order"]]
+        else:
+            given, name = fld["initial"], "field.initial"
+            exprs = list(fld["initial"])
+        fn = _expr_fn([Expression(e) for e in exprs], flat, Lx, Ly)
+        n = len(exprs)
+        if fld["noise"] > 0:
+            base, amp, seed = fn, fld["noise"], fld["seed"]
+            # noise on the Cartesian components (the director's, not on S), as for vectors
+            nd = n - 1 if director else n
+            width = 2 if flat else 3
+
+            def fn(p, base=base):  # noqa: E306
+                v = base(p)
+                noise = point_noise(p, seed, max(width, nd))
+                v[:, :nd] += amp * noise[:, :nd]
+                return v
+        with np.errstate(all="ignore"):
+            mismatch = problem.set_field_from_points(fn, n, director=director)
+        _check_block(problem, "q", name, given, mismatch, Lx, Ly)
+        qc = problem.field_cartesian("q")
+        qn = problem.comm.allreduce(float(np.max(np.abs(qc), initial=0.0)), op=MPI.MAX)
+        if qn == 0.0 and not flat:
+            raise InputError(f"{name} = {show(given)} has no tangential part on "
+                             "this surface (it is zero or normal everywhere)")
     omin, where = problem.orientation_min()
     if omin <= 0:
         at = ", ".join(f"{w:.3g}" for w in where)

@@ -15,6 +15,12 @@ and the charges of all triangles add up to the Euler characteristic chi(S) (Poin
 2 on a sphere, 0 on a torus) whenever the field is resolved (each |d| and |K| well below pi).
 Vertices where |q| is tiny make angles meaningless; the smallest |q| at a defect's triangle is
 reported with it.
+
+**Line fields (Q-tensors, 2-tensors).** A director d is defined up to sign: its angle is
+measured as p theta with p = 2, from the doubled components (e1.Q e1 - e2.Q e2, 2 e1.Q e2) of
+the symmetric trace-free part of q in the vertex frame, and the transport rotates it by
+p rho. The winding of the doubled angle is an integer k and the charge k/p is a multiple of
+1/2; they add up to chi(S) as well (four +1/2 on a sphere).
 """
 from __future__ import annotations
 
@@ -43,10 +49,28 @@ def _transport(v, a, b):
             + k * np.einsum("ij,ij->i", k, v)[:, None] * (1 - c)[:, None])
 
 
+def _angle(q, e1, e2):
+    """(p, p theta): the field's angle in the frame (e1, e2), p = 1 for vectors (n, 3), p = 2
+    for 2-tensors (n, 3, 3) (the angle of the doubled components)."""
+    if q.ndim == 2:
+        return 1, np.arctan2(np.einsum("ij,ij->i", q, e2), np.einsum("ij,ij->i", q, e1))
+    a, b = _doubled(q, e1, e2)
+    return 2, np.arctan2(b, a)
+
+
+def _doubled(Q, e1, e2):
+    """(e1.Q e1 - e2.Q e2, e1.Q e2 + e2.Q e1): the symmetric trace-free part of Q in the
+    frame, rotating with twice the director's angle."""
+    Qe1, Qe2 = np.einsum("nij,nj->ni", Q, e1), np.einsum("nij,nj->ni", Q, e2)
+    return (np.einsum("ni,ni->n", e1, Qe1) - np.einsum("ni,ni->n", e2, Qe2),
+            np.einsum("ni,ni->n", e1, Qe2) + np.einsum("ni,ni->n", e2, Qe1))
+
+
 def triangle_charges(points: np.ndarray, tris: np.ndarray, q: np.ndarray,
                      normals: np.ndarray | None = None) -> np.ndarray:
-    """Winding number of q around every triangle (points (n, 3), tris (m, 3), q (n, 3); the
-    vertex normals are the area-weighted face normals if not given)."""
+    """Charge of q around every triangle (points (n, 3), tris (m, 3), q (n, 3) or a 2-tensor
+    (n, 3, 3); the vertex normals are the area-weighted face normals if not given): integers
+    for vectors, multiples of 1/2 for 2-tensors (line fields)."""
     if normals is None:
         fn = np.cross(points[tris[:, 1]] - points[tris[:, 0]],
                       points[tris[:, 2]] - points[tris[:, 0]])
@@ -55,7 +79,7 @@ def triangle_charges(points: np.ndarray, tris: np.ndarray, q: np.ndarray,
             np.add.at(normals, tris[:, k], fn)
     N = normals / np.maximum(np.linalg.norm(normals, axis=1), 1e-300)[:, None]
     e1, e2 = _frames(N)
-    theta = np.arctan2(np.einsum("ij,ij->i", q, e2), np.einsum("ij,ij->i", q, e1))
+    p, theta = _angle(q, e1, e2)
 
     def edge(i, j):
         # computed once per undirected edge (from its lower to its higher vertex index) and
@@ -65,7 +89,7 @@ def triangle_charges(points: np.ndarray, tris: np.ndarray, q: np.ndarray,
         lo, hi = np.where(flip, j, i), np.where(flip, i, j)
         t = _transport(e1[lo], N[lo], N[hi])
         rho = np.arctan2(np.einsum("ij,ij->i", t, e2[hi]), np.einsum("ij,ij->i", t, e1[hi]))
-        d = _wrap(theta[hi] - theta[lo] - rho)
+        d = _wrap(theta[hi] - theta[lo] - p * rho)
         sign = np.where(flip, -1.0, 1.0)
         return sign * d, sign * rho
 
@@ -74,7 +98,8 @@ def triangle_charges(points: np.ndarray, tris: np.ndarray, q: np.ndarray,
     dbc, rbc = edge(b, c)
     dca, rca = edge(c, a)
     K = _wrap(rab + rbc + rca)
-    return np.rint((dab + dbc + dca + K) / (2 * np.pi)).astype(int)
+    k = np.rint((dab + dbc + dca + p * K) / (2 * np.pi)).astype(int)
+    return k if p == 1 else k / p
 
 
 def zero_in_triangle(X: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -86,7 +111,10 @@ def zero_in_triangle(X: np.ndarray, q: np.ndarray) -> np.ndarray:
     n = np.cross(X[:, 1] - X[:, 0], X[:, 2] - X[:, 0])
     n /= np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
     e1, e2 = _frames(n)
-    qt = np.stack([np.einsum("mij,mj->mi", q, e1), np.einsum("mij,mj->mi", q, e2)], axis=1)
+    if q.ndim == 3:
+        qt = np.stack([np.einsum("mij,mj->mi", q, e1), np.einsum("mij,mj->mi", q, e2)], axis=1)
+    else:   # 2-tensors (m, 3, 3, 3): the doubled components at each vertex
+        qt = np.stack([np.stack(_doubled(q[:, i], e1, e2), axis=1) for i in range(3)], axis=2)
     M = np.concatenate([qt, np.ones((len(X), 1, 3))], axis=1)      # (m, 3, 3)
     lam = np.full((len(X), 3), 1.0 / 3.0)
     ok = np.abs(np.linalg.det(M)) > 1e-14 * np.abs(M).max(axis=(1, 2)) ** 3
@@ -105,8 +133,9 @@ def find(points, tris, q, normals=None) -> list[dict]:
     k = triangle_charges(points, tris, q, normals)
     idx = np.nonzero(k)[0]
     cent = zero_in_triangle(points[tris[idx]], q[tris[idx]])
-    qmin = np.linalg.norm(q, axis=1)[tris[idx]].min(axis=1)
-    found = [{"x": float(p[0]), "y": float(p[1]), "z": float(p[2]), "charge": int(c),
+    qmin = np.sqrt(np.sum(q.reshape(len(q), -1) ** 2, axis=1))[tris[idx]].min(axis=1)
+    kind = int if q.ndim == 2 else float
+    found = [{"x": float(p[0]), "y": float(p[1]), "z": float(p[2]), "charge": kind(c),
               "q_min": float(m)} for p, c, m in zip(cent, k[idx], qmin)]
     # in order of position, not of the triangles (whose order depends on the partition)
     return sorted(found, key=lambda d: tuple(round(d[a], 9) for a in "xyz"))
@@ -116,6 +145,8 @@ def summarize(defects: list[dict]) -> dict:
     charges = [d["charge"] for d in defects]
     counts = {}
     for c in charges:
-        key = f"{c:+d}"
+        key = f"{c:+d}" if isinstance(c, int) else f"{c:+g}"
         counts[key] = counts.get(key, 0) + 1
-    return {"count": len(charges), "total_charge": int(sum(charges)), "by_charge": counts}
+    total = sum(charges)
+    return {"count": len(charges), "total_charge": total if any(
+        isinstance(c, float) for c in charges) else int(total), "by_charge": counts}

@@ -332,7 +332,9 @@ class Run:
     def energy_law_check(self) -> dict:
         """How well the run satisfies its energy law (eq:dissipation):
         worst_rate_mismatch = max_n |rate_measured - rate_predicted_step| / max |rate|, and
-        energy_balance_error = |E_end - E_0 - sum_n tau_n rate_predicted_step| / E_0."""
+        energy_balance_error = |E_end - E_0 - sum_n tau_n rate_predicted_step| / E_ref with
+        E_ref = max(|E_0|, |E_end|, |E_end - E_0|) (energies with Landau terms are negative and
+        may pass through 0, where |E_0| alone would be no scale)."""
         rows = self.log.rows if self.log else []
         if len(rows) < 2:
             return {"worst_rate_mismatch": 0.0, "energy_balance_error": 0.0}
@@ -340,8 +342,9 @@ class Run:
         worst = max(abs(r["rate_measured"] - r["rate_predicted_step"]) for r in rows[1:])
         pred = sum(r["dt"] * r["rate_predicted_step"] for r in rows[1:])
         E0, E1 = rows[0]["energy"], rows[-1]["energy"]
+        E_ref = max(abs(E0), abs(E1), abs(E1 - E0))
         return {"worst_rate_mismatch": worst / scale,
-                "energy_balance_error": abs(E1 - E0 - pred) / abs(E0) if E0 else 0.0}
+                "energy_balance_error": abs(E1 - E0 - pred) / E_ref if E_ref else 0.0}
 
     # -- the final writes ---------------------------------------------------------------------
     def _finish(self):

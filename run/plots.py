@@ -110,7 +110,11 @@ def field_plot(path, snapshots: list[dict], size, cells, reduced: bool, title: s
     fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 3.6), squeeze=False)
     Lx, Ly = size
     for ax, snap in zip(axes[0], snapshots):
-        Y, u, q = snap["Y"], snap["u"], snap["q"]
+        from . import fieldview
+        Y, u = snap["Y"], snap["u"]
+        q, headless = fieldview.lines(snap)
+        if q is None:      # a scalar field: its values as colour
+            q = np.zeros_like(Y)
         X = Y + u
         order = np.argsort(Y[:, 1]) if reduced else slice(None)
         Ys, Xs, qs = Y[order], X[order], q[order]
@@ -130,9 +134,20 @@ def field_plot(path, snapshots: list[dict], size, cells, reduced: bool, title: s
             qq = [mtri.LinearTriInterpolator(tri, q[:, k])(y1, y2) for k in range(2)]
         # arrows of length ~ the spacing along the diagonal for |q| = 1
         scale = 0.9 * np.hypot(Lx, Ly) / arrows
-        ax.quiver(px, py, np.asarray(qq[0]) * scale, np.asarray(qq[1]) * scale, angles="xy",
-                  scale_units="xy", scale=1, color="k", width=0.004, headwidth=3,
-                  headlength=4, headaxislength=3.5, pivot="mid")
+        if "f" in snap:
+            fv = snap["f"][order] if reduced else snap["f"]
+            if reduced:
+                ax.scatter(px, py, c=np.interp(y2, Ys[:, 1], fv, period=Ly), cmap="coolwarm",
+                           s=25, zorder=3)
+            else:
+                ax.tricontourf(X[:, 0], X[:, 1], snap["f"], levels=20, cmap="coolwarm")
+        else:
+            heads = {} if not headless else {"headwidth": 0, "headlength": 0,
+                                             "headaxislength": 0}
+            ax.quiver(px, py, np.asarray(qq[0]) * scale, np.asarray(qq[1]) * scale,
+                      angles="xy", scale_units="xy", scale=1, color="k", width=0.004,
+                      **({"headwidth": 3, "headlength": 4, "headaxislength": 3.5} | heads),
+                      pivot="mid")
         ax.set_aspect("equal")
         ax.set_title(f"t = {snap['t']:.4g}", fontsize=9)
         ax.set_xticks([])
@@ -162,8 +177,10 @@ def surface_plot(path, states: list[dict], title: str = "", max_panels: int = 4,
         states = [states[i] for i in pick]
     n = len(states)
     fig = plt.figure(figsize=(3.6 * n + 1.0, 4.0))
-    field = "q" in states[0]
-    vals = [np.linalg.norm(s["q"], axis=1) if field else s["H"] for s in states]
+    from . import fieldview
+    field = fieldview.has_field(states[0])
+    label = fieldview.colour(states[0])[1] if field else "mean curvature H"
+    vals = [fieldview.colour(s)[0] if field else s["H"] for s in states]
     lo = min(float(np.min(v)) for v in vals)
     hi = max(float(np.max(v)) for v in vals)
     if hi - lo < 1e-12:
@@ -187,11 +204,13 @@ def surface_plot(path, states: list[dict], title: str = "", max_panels: int = 4,
         span = np.ptp(X, axis=0).max()
         front = sub[s["normal"][sub] @ view > 0.15]
         lift = 0.015 * span
-        if field:
-            q = s["q"][front]
-            L = 0.07 * span / max(float(np.max(np.linalg.norm(s["q"], axis=1))), 1e-12)
+        glyphs, headless = fieldview.lines(s) if field else (None, False)
+        if glyphs is not None:
+            q = glyphs[front]
+            L = 0.07 * span / max(float(np.max(np.linalg.norm(glyphs, axis=1))), 1e-12)
             P = X[front] + lift * s["normal"][front] - 0.5 * L * q
-            ax.quiver(*P.T, *(L * q).T, color="k", linewidth=0.7, arrow_length_ratio=0.35)
+            ax.quiver(*P.T, *(L * q).T, color="k", linewidth=0.7,
+                      arrow_length_ratio=0.0 if headless else 0.35)
             for d in s.get("defects", []):
                 p = np.array([d["x"], d["y"], d["z"]])
                 nrm = p - X.mean(axis=0)
@@ -207,10 +226,11 @@ def surface_plot(path, states: list[dict], title: str = "", max_panels: int = 4,
         ax.set_box_aspect((1, 1, 1))
         ax.set_axis_off()
         nd = len(s.get("defects", []))
-        ax.set_title(f"t = {s['t']:.4g}" + (f", {nd} defects" if field else ""), fontsize=9)
+        ax.set_title(f"t = {s['t']:.4g}" + (f", {nd} defects" if "defects" in s else ""),
+                     fontsize=9)
     fig.subplots_adjust(left=0.0, right=0.9, bottom=0.0, top=0.88, wspace=0.0)
     sm = cm.ScalarMappable(norm=norm, cmap=cmap)
-    fig.colorbar(sm, ax=fig.axes, shrink=0.6, label="|q|" if field else "mean curvature H")
+    fig.colorbar(sm, ax=fig.axes, shrink=0.6, label=label)
     if title:
         fig.suptitle(title, fontsize=10)
     save(fig, path)

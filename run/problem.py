@@ -108,10 +108,19 @@ class GradientFlow:
             raise RuntimeError("the block space and the state space number nodes differently")
         nodes = np.arange(len(xV))[:, None]
         self.maps = {}
+        self.sizes = dict(self.flow.blocks.sizes)
         for name in self.names:
             off = self.flow.blocks.offsets[name]
-            self.maps[name] = (nodes * self.bs + off + np.arange(m)[None, :]).reshape(-1)
+            k = self.sizes[name]
+            self.maps[name] = (nodes * self.bs + off + np.arange(k)[None, :]).reshape(-1)
         has_u, has_q = "u" in self.names, "q" in self.names
+        # the field's own block space (k components of its kind, forms.fields) and its
+        # mass matrix <kind(z), kind(w)> (the Riesz map of mu), where k differs from m
+        self.kind = model.kind
+        kf = self.sizes.get("q", m)
+        self.Vf = self.Vc if kf == m else compat.function_space(
+            mesh, compat.element(mesh, "Lagrange", degree, shape=(kf,)))
+        wf, zf = ufl.TestFunction(self.Vf), ufl.TrialFunction(self.Vf)
         self.V = fem.Function(self.Vc, name="V") if has_u else None   # surface velocity
         self.ndot = fem.Function(self.Vc, name="ndot") if "nh" in self.names else None
         w = ufl.TestFunction(self.Vc)
@@ -126,7 +135,9 @@ class GradientFlow:
             if model.motion == "normal":
                 forms["mass_V"] = flow_forms_mod.metric(model, self.geo, z, w) * self.geo.dA
         if has_q:
-            forms["L_mu"] = partial(self.flow.lagrangian, self.y, self.flow.blocks, q=w)
+            forms["L_mu"] = partial(self.flow.lagrangian, self.y, self.flow.blocks, q=wf)
+            forms["mass_f"] = ufl.inner(self.kind.value(zf, m), self.kind.value(wf, m)) \
+                * self.geo.dA
         self._aux_forms(forms, w, z)
         rates = flow_forms_mod.energy_rate_terms(self.flow, self.V, self.ndot)
 
@@ -155,9 +166,15 @@ class GradientFlow:
         self._Mmat = fem_petsc.create_matrix(self._mass)
         self._MVmat = fem_petsc.create_matrix(self._forms["mass_V"]) \
             if "mass_V" in self._forms else None
-        linear = [f for k, f in self._forms.items() if k.startswith(("L_", "rhs_"))]
-        self._bvec = fem_petsc.create_vector(linear[0])   # a vector of the block space
+        self._Mfmat = fem_petsc.create_matrix(self._forms["mass_f"]) \
+            if "mass_f" in self._forms else None
+        self._bvec_f_fn = fem.Function(self.Vf) if has_q and kf != m else None
+        self._bvec_f = compat.petsc_vec(self._bvec_f_fn) if has_q and kf != m else None
+        # right-hand sides of the m-vector block space and of the field's space
+        self._bvec_fn = fem.Function(self.Vc)
+        self._bvec = compat.petsc_vec(self._bvec_fn)
         self._mass_ksp = self._make_mass_ksp()
+        self._mass_ksps = {}
 
     def _jacobian_blocks(self, by_block: dict, dy) -> list:
         """dF_i/dy + shift dF_i/dydot for every block row i: one kernel per row instead of
@@ -221,8 +238,45 @@ class GradientFlow:
         return name in self.maps
 
     def block(self, name: str) -> np.ndarray:
-        """Local (owned + ghost) values of one block, shape (nnodes, m)."""
-        return self.y.x.array[self.maps[name]].reshape(-1, self.m)
+        """Local (owned + ghost) values of one block, shape (nnodes, k) (k = m except for
+        the field of a scalar or 2-tensor kind)."""
+        return self.y.x.array[self.maps[name]].reshape(-1, self.sizes[name])
+
+    def field_cartesian(self, name: str = "q") -> np.ndarray:
+        """Nodal Cartesian values of the field (or mu): (n,), (n, m) or (n, m, m)."""
+        return self.kind.to_cartesian(self.block(name), self.m)
+
+    def nodal_normals(self):
+        """Unit normals at the nodes of the fields' tangent space (None on flat scenes)."""
+        if self.geo.codim == 0:
+            return None
+        n = self.dof_values("nh") if "nh" in self.names else \
+            self.dof_values(None, self.geo.n_field)
+        return n / np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+
+    def set_field_from_points(self, fn, ncomp: int, director=False) -> float:
+        """Set q from ``fn(points) -> (npts, ncomp)`` Cartesian values (or, with
+        ``director``, m director components and the order S), projected onto the kind's
+        tangential fields at the nodes (kind.from_cartesian); returns the periodicity
+        mismatch."""
+        V = compat.function_space(self.mesh, compat.element(self.mesh, "Lagrange", self.degree,
+                                                            shape=(ncomp,)))
+        tmp = fem.Function(V)
+        mismatch = self.surface.interpolate(tmp, fn)
+        vals = tmp.x.array.reshape(-1, ncomp)
+        normals = self.nodal_normals()
+        m = self.m
+        if director:
+            from forms.fields import qtensor_from_director
+            T = qtensor_from_director(vals[:, :m], vals[:, m], normals)
+        elif self.kind.order == 2:
+            T = vals.reshape(-1, m, m)
+        elif self.kind.order == 0:
+            T = vals[:, 0]
+        else:
+            T = vals
+        self.set_block("q", self.kind.from_cartesian(T, normals))
+        return mismatch
 
     def set_block(self, name: str, values: np.ndarray):
         self.y.x.array[self.maps[name]] = np.asarray(values).reshape(-1)
@@ -265,19 +319,27 @@ class GradientFlow:
             petsc_options_mod.clear(names)
         return ksp
 
-    def _mass_solve(self, L, out: fem.Function, mass=None, mat=None):
+    def _mass_solve(self, L, out: fem.Function, mass=None, mat=None, bvec=None):
         mass = mass or self._mass
         mat = mat or self._Mmat
+        bvec = bvec or self._bvec
         mat.zeroEntries()
         fem_petsc.assemble_matrix(mat, mass)
         mat.assemble()
-        with self._bvec.localForm() as b:
+        with bvec.localForm() as b:
             b.set(0.0)
-        fem_petsc.assemble_vector(self._bvec, L)
-        self._bvec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        self._mass_ksp.setOperators(mat)
+        fem_petsc.assemble_vector(bvec, L)
+        bvec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        # one KSP per matrix size (the field's block space may differ from the m-vector one:
+        # PETSc does not let a KSP change sizes)
+        size = mat.getSize()
+        if size not in self._mass_ksps:
+            self._mass_ksps[size] = self._mass_ksp if not self._mass_ksps \
+                else self._make_mass_ksp()
+        ksp = self._mass_ksps[size]
+        ksp.setOperators(mat)
         x = compat.petsc_vec(out)
-        self._mass_ksp.solve(self._bvec, x)
+        ksp.solve(bvec, x)
         out.x.scatter_forward()
 
     def _project_block(self, name: str, rhs: str):
@@ -304,21 +366,18 @@ class GradientFlow:
             self._project_block("Ln", "rhs_Ln")
 
     def project_mu(self):
-        """mu := L2 projection of dE/dq (F_mu = 0)."""
-        tmp = fem.Function(self.Vc)
-        self._mass_solve(self._L_mu, tmp)
-        self.set_block("mu", tmp.x.array.reshape(-1, self.m))
+        """mu := L2 projection of dE/dq (F_mu = 0) in the kind's inner product."""
+        tmp = fem.Function(self.Vf)
+        self._mass_solve(self._L_mu, tmp, self._forms["mass_f"], self._Mfmat, self._bvec_f)
+        self.set_block("mu", tmp.x.array.reshape(-1, self.sizes["mu"]))
 
     def tangential_projection(self, name: str = "q"):
         """Project a block onto the fields' tangent space at its nodes, (I - n^ n^) v with n^
         the nodal normal field (the initial field must be tangential)."""
         if self.geo.codim == 0:
             return
-        n = self.dof_values("nh") if "nh" in self.names else \
-            self.dof_values(None, self.geo.n_field)
-        n = n / np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
-        v = self.block(name)
-        self.set_block(name, v - np.einsum("ij,ij->i", v, n)[:, None] * n)
+        self.set_block(name, self.kind.from_cartesian(self.field_cartesian(name),
+                                                      self.nodal_normals()))
 
     # -- output of curved surfaces ---------------------------------------------------------------
     def normal_and_curvature(self):
@@ -494,7 +553,8 @@ class GradientFlow:
                 hi = self.comm.allreduce(float(u[:, i].max(initial=-np.inf)), op=MPI.MAX)
                 out[f"f{i + 1}_range"] = [lo, hi]
         if "q" in self.names:
-            ql = np.linalg.norm(self.block("q"), axis=1)
+            qc = self.field_cartesian("q")
+            ql = np.sqrt(np.sum(qc.reshape(len(qc), -1) ** 2, axis=1))
             out["q_length_range"] = [
                 self.comm.allreduce(float(ql.min(initial=np.inf)), op=MPI.MIN),
                 self.comm.allreduce(float(ql.max(initial=-np.inf)), op=MPI.MAX)]

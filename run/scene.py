@@ -168,8 +168,16 @@ def _surface_checks(s: dict, given: set, base: Path | None):
                 s[sec][k] = v
     ncomp = 2 if flat else 3
     allowed = {"x", "y"} if flat else {"x", "y", "z"}
-    for sec, key in (("surface", "displacement"), ("field", "initial")):
+    _field_checks(s, given, changed, flat)
+    for sec, key in (("surface", "displacement"), ("field", "initial"), ("field", "director")):
         v = s[sec][key]
+        if key != "displacement":
+            for e in v:
+                extra = Expression(e).names & {"x", "y", "z"} - allowed
+                if extra:
+                    raise InputError(f"{sec}.{key} = {show(v)}: {sorted(extra)[0]} is not a "
+                                     "coordinate of the flat rectangle (x, y)")
+            continue
         if len(v) != ncomp:
             raise InputError(f"{sec}.{key} = {show(v)}: must be a list of "
                              f"{'two' if flat else 'three'} expressions (one per Cartesian "
@@ -218,6 +226,72 @@ def _surface_checks(s: dict, given: set, base: Path | None):
                          "constraints.volume is on")
 
 
+#: field.initial when it is not given, by field kind (flat, closed surface); qtensor starts
+#: from field.director and field.order instead
+FIELD_DEFAULTS = {
+    "scalar": (["cos(2*pi*y)"], ["z"]),
+    "tensor": (["1", "0", "0", "-1"], ["y*y", "-x*y", "0", "-x*y", "x*x", "0", "0", "0", "0"]),
+}
+DIRECTOR_DEFAULTS = (["1", "0"], ["-y", "x", "0"])
+
+
+def _field_checks(s: dict, given: set, changed: set, flat: bool):
+    """field.kind against field.initial / director / order, the energy keys of the kind and
+    the gauges of its tensor order; fills the kind's defaults."""
+    from forms.fields import KINDS
+    from gauges import FAMILIES
+    from .schema import KIND_ENERGY_KEYS
+    fld, f = s["field"], s["flow"]
+    kind_name = fld["kind"]
+    m = 2 if flat else 3
+    ini = fld["initial"]
+    if ini and all(isinstance(r, list) for r in ini):
+        fld["initial"] = ini = [e for r in ini for e in r]
+    if kind_name == "none":
+        return
+    kind = KINDS[kind_name]
+    for key, kinds in KIND_ENERGY_KEYS.items():
+        if ("energy", key) in changed and kind_name not in kinds:
+            raise InputError(f"energy.{key} applies to field.kind = "
+                             f"{' or '.join(repr(k) for k in kinds)}, not to "
+                             f"field.kind = {show(kind_name)}")
+    fam = FAMILIES[kind.order]
+    for key, reg in (("gauge", fam.GAUGES), ("time_derivative", fam.TIME_DERIVATIVES)):
+        name = f[key]
+        if name and name not in reg:
+            raise InputError(f"flow.{key} = {show(name)} is not a {reg.kind} (field.kind = "
+                             f"{show(kind_name)}); known: {', '.join(reg)}")
+    has_director = ("field", "director") in changed or ("field", "order") in changed
+    if has_director and kind_name != "qtensor":
+        raise InputError(f"field.director and field.order describe a Q-tensor (field.kind = "
+                         f"\"qtensor\"), not field.kind = {show(kind_name)}")
+    if kind_name == "qtensor":
+        if has_director and ("field", "initial") in given:
+            raise InputError("give either field.initial (the components of Q) or "
+                             "field.director with field.order, not both")
+        if ("field", "initial") not in given:
+            if not fld["director"]:
+                fld["director"] = list(DIRECTOR_DEFAULTS[0 if flat else 1])
+            if not fld["order"]:
+                fld["order"] = "1"
+            if len(fld["director"]) != m:
+                raise InputError(f"field.director = {show(fld['director'])}: must be a list of "
+                                 f"{m} expressions on {'the flat rectangle' if flat else 'a closed surface'}")
+            fld["initial"] = []
+            return
+    elif ("field", "initial") not in given and kind_name in FIELD_DEFAULTS:
+        fld["initial"] = list(FIELD_DEFAULTS[kind_name][0 if flat else 1])
+    n = kind.n_initial(m)
+    if len(fld["initial"]) != n:
+        what = {0: "one expression (the scalar field)",
+                1: f"{m} expressions (one per Cartesian component)",
+                2: f"{m * m} expressions (the {m}x{m} Cartesian components, row by row, or a "
+                   "list of rows)"}[kind.order]
+        raise InputError(f"field.initial = {show(fld['initial'])}: field.kind = "
+                         f"{show(kind_name)} on {'the flat rectangle' if flat else 'a closed surface'} "
+                         f"needs {what}")
+
+
 def _mesh_file(s: dict, base: Path | None):
     """surface.file: given, readable, a closed triangle mesh (checked on every rank alike)."""
     from .meshes import MeshError, check_closed, read_msh
@@ -249,7 +323,8 @@ def _cross_checks(s: dict):
     if s["flow"]["time_derivative"] == "":
         s["flow"]["time_derivative"] = s["flow"]["gauge"]
     if s["surface"]["kind"] == "periodic-rectangle" and s["surface"]["symmetry"] == "y1":
-        for sec, key in (("surface", "displacement"), ("field", "initial")):
+        for sec, key in (("surface", "displacement"), ("field", "initial"),
+                         ("field", "director")):
             for e in s[sec][key]:
                 if "x" in Expression(e).names:
                     raise InputError(f"{sec}.{key} = {show(s[sec][key])}: with "

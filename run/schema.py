@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from gauges.vector import GAUGES, TIME_DERIVATIVES
+from gauges import FAMILIES
 from .expr import Expression, ExpressionError
 from .schemes import SCHEMES
 
@@ -114,6 +114,57 @@ def _expr_list(v):
     return None
 
 
+def _field_initial(v):
+    """Cartesian components: a list of 1-9 expressions, or a matrix (list of rows) of
+    2x2 or 3x3 expressions (2-tensor kinds); the number is checked with the field kind."""
+    if isinstance(v, list) and v and all(isinstance(r, list) for r in v):
+        if len(v) not in (2, 3) or any(len(r) != len(v) for r in v):
+            return "a matrix of components must be 2x2 or 3x3 (a list of rows)"
+        v = [e for r in v for e in r]
+    if not isinstance(v, list) or not 1 <= len(v) <= 9:
+        return "must be a list of expressions, one per Cartesian component"
+    for i, e in enumerate(v):
+        try:
+            Expression(e)
+        except ExpressionError as err:
+            return f"component {i + 1}: {err}"
+    return None
+
+
+def _director(v):
+    if v == []:
+        return None
+    if not isinstance(v, list) or len(v) not in (2, 3):
+        return "must be a list of 2 (flat) or 3 (closed surface) expressions"
+    for i, e in enumerate(v):
+        try:
+            Expression(e)
+        except ExpressionError as err:
+            return f"component {i + 1}: {err}"
+    return None
+
+
+def _expression(v):
+    if v == "":
+        return None
+    try:
+        Expression(v)
+    except ExpressionError as err:
+        return str(err)
+    return None
+
+
+#: field kinds (forms.fields.KINDS) and "none"; the gauges of every tensor order
+FIELD_KINDS = ["scalar", "vector", "tensor", "qtensor", "none"]
+GAUGE_NAMES = list(dict.fromkeys(n for fam in FAMILIES.values() for n in fam.GAUGES))
+TIME_DERIVATIVE_NAMES = list(dict.fromkeys(n for fam in FAMILIES.values()
+                                           for n in fam.TIME_DERIVATIVES))
+#: energy keys that belong to some field kinds only
+KIND_ENERGY_KEYS = {"K": ("scalar", "vector"), "omega": ("scalar", "vector"),
+                    "L": ("tensor", "qtensor"), "a": ("tensor", "qtensor"),
+                    "c": ("tensor", "qtensor")}
+
+
 def _triple_positive(v):
     if not isinstance(v, list) or len(v) != 3 or not all(
             isinstance(x, NUM) and not isinstance(x, bool) for x in v):
@@ -172,18 +223,32 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                "the exact surface)", _one_of([1, 2])),
     },
     "field": {
-        "kind": Key(str, "vector", "the tangential field: vector, or none (geometric flows)",
-                    _one_of(["vector", "none"])),
+        "kind": Key(str, "vector", "the field: scalar, vector (tangential), tensor (tangential "
+                    "2-tensor), qtensor (symmetric trace-free tangential 2-tensor), or none "
+                    "(geometric flows)", _one_of(FIELD_KINDS)),
         "initial": Key(list, ["1", "0"], "initial field (expressions of the reference "
-                       "coordinates, one per Cartesian component; projected onto the tangent "
-                       "space on curved surfaces)", _expr_list),
+                       "coordinates, one per Cartesian component: 1 for a scalar, 2/3 for a "
+                       "vector, a 2x2/3x3 matrix (list of rows) or its 4/9 entries row by row "
+                       "for 2-tensors; projected onto the tangent space (and for qtensor onto "
+                       "symmetric trace-free tensors) on the surface)", _field_initial),
+        "director": Key(list, [], "qtensor: initial director d (expressions; instead of "
+                        "field.initial): Q = S (d (x) d - P/2)", _director),
+        "order": Key(str, "", "qtensor: initial scalar order S (an expression; with "
+                     "field.director)", _expression),
         "noise": Key(NUM, 0.0, "amplitude of a random perturbation of the initial field (the "
                      "same on any number of ranks)", _nonneg),
         "seed": Key(int, 0, "seed of that perturbation", _count(0, 2 ** 62)),
     },
     "energy": {
-        "K": Key(NUM, 0.1, "Frank-Oseen elastic constant", _positive),
-        "omega": Key(NUM, 0.5, "double-well strength", _positive),
+        "K": Key(NUM, 0.1, "Frank-Oseen elastic constant (vector), gradient coefficient of "
+                 "the Ginzburg-Landau energy (scalar)", _positive),
+        "omega": Key(NUM, 0.5, "double-well strength (vector, scalar)", _positive),
+        "L": Key(NUM, 0.1, "2-tensors: one-constant elastic constant L/2 |grad_S q|^2",
+                 _positive),
+        "a": Key(NUM, -1.0, "2-tensors: Landau a/2 tr q^2 (a < 0: nematic, a > 0: isotropic)",
+                 lambda v: None if math.isfinite(v) and abs(v) <= 1e6 else
+                 "must be a finite number in [-1e6, 1e6]"),
+        "c": Key(NUM, 2.0, "2-tensors: Landau c/4 (tr q^2)^2 (c > 0; S^2 = -2a/c)", _positive),
         "kappa": Key(NUM, 0.0, "Helfrich bending rigidity (0: no bending, no curvature "
                      "unknowns)", _nonneg),
         "H0": Key(NUM, 0.0, "spontaneous curvature", lambda v: None if math.isfinite(v) and
@@ -191,9 +256,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "sigma": Key(NUM, 0.0, "surface tension (0: none)", _nonneg),
     },
     "flow": {
-        "gauge": Key(str, "material", "gauge of surface independence", _one_of(list(GAUGES))),
+        "gauge": Key(str, "material", "gauge of surface independence (vector: material, upper, lower, "
+                     "jaumann; 2-tensor: material, upper-upper, lower-lower, upper-lower, "
+                     "lower-upper, jaumann; scalar: material)", _one_of(GAUGE_NAMES)),
         "time_derivative": Key(str, "", "time derivative (default: the gauge's, i.e. "
-                               "consistent)", _one_of([""] + list(TIME_DERIVATIVES))),
+                               "consistent)", _one_of([""] + TIME_DERIVATIVE_NAMES)),
         "mobility": Key(NUM, 1.0, "lambda", _positive),
         "motion": Key(str, "full", "surface motion: full (the paper's flow), normal (V along "
                       "the normal only, Nitschke-Reuther-Voigt 2020), none (fixed surface)",

@@ -14,6 +14,12 @@ the flow is ill-posed (backward parabolic of fourth order) and no mesh resolves 
 the mesh, the sooner it blows up. For the registry's pairs this happens exactly for
 (upper, lower) and (lower, upper), with c = -(q.n)^2.
 
+**2-tensors.** The same with B_T(n) W^ := T[W^ n^T] q = Psi_1 q + q Psi_2^T at G = W^ n^T, a
+map R^m -> R^{m x m}, and C(n) = E^T B_Phi(n) B_Psi(n)^T E on the field's space (E an
+orthonormal basis of all 2-tensors, or of the symmetric trace-free ones for Q-tensors: the
+Galerkin projection of forms.fields). ``tensor_symbol`` evaluates it; the ill-posed pairs
+of both tensor kinds are listed by tests/test_tensor.py and docs/tensor.md.
+
 **Spectrum.** ``spectral_abscissa`` computes the largest growth rate of the linearized
 semi-discrete flow at the current state (a dense generalized eigenproblem, for small
 problems); its growth under mesh refinement distinguishes ill-posedness (rates ~ h^-2 or
@@ -42,18 +48,46 @@ class _Batched(np.ndarray):
 
 
 def _B(transport, q, n):
-    """B_T(n) for many points: q, n of shape (P, 2) -> (P, 2, 2)."""
+    """B_T(n) for many points: q (P, 2) or (P, 2, 2), n (P, 2) -> (P, 2, 2) or (P, 4, 2)."""
     P = q.shape[0]
-    B = np.zeros((P, 2, 2))
+    tensor = q.ndim == 3
+    B = np.zeros((P, 4 if tensor else 2, 2))
     for j in range(2):
         e = np.zeros(2)
         e[j] = 1.0
         G = np.einsum("i,pj->pij", e, n).view(_Batched)  # e_j n^T at every point
+        if tensor:
+            t = transport.apply(G, q.view(_Batched))
+            if t is not None:
+                B[:, :, j] = np.asarray(t).reshape(P, 4)
+            continue
         M = transport.operator(G)
         if M is None:
             continue
         B[:, :, j] = np.einsum("pik,pk->pi", np.asarray(M), q)
     return B
+
+
+#: orthonormal bases (columns, row-major flattening) of the 2x2 field spaces
+BASES = {
+    "tensor": np.eye(4),
+    "qtensor": np.array([[1, 0], [0, 1], [0, 1], [-1, 0]], float) / np.sqrt(2.0),
+}
+
+
+def tensor_symbol(gauge, time_derivative, q, n, kind="qtensor"):
+    """C(n) = E^T B_Phi(n) B_Psi(n)^T E for 2x2 tensors q (P, 2, 2) and unit directions n
+    (P, 2): (P, k, k) with k = 4 (tensor) or 2 (qtensor)."""
+    E = BASES[kind]
+    C = np.einsum("pij,pkj->pik", _B(time_derivative, q, n), _B(gauge, q, n))
+    return np.einsum("ia,pij,jb->pab", E, C, E)
+
+
+def min_real_eig(C):
+    """Smallest real part of the eigenvalues of a stack of square matrices."""
+    if C.shape[-1] == 2:
+        return _min_real_eig(C)
+    return np.linalg.eigvals(C).real.min(axis=-1)
 
 
 def _min_real_eig(C):
@@ -75,7 +109,10 @@ class SymbolCheck:
             raise NotImplementedError("the symbol check is written for flat in-plane scenes")
         from .problem import quadrature_points
         pts = quadrature_points(problem.mesh, 2)
-        q = problem.flow.blocks.split(problem.y)["q"]
+        self.kind = problem.kind
+        if self.kind.order == 0:
+            raise NotImplementedError("a scalar field has one gauge: nothing to check")
+        q = self.kind.value(problem.flow.blocks.split(problem.y)["q"], 2)
         self._eq = compat.expression(q, pts)
         # rows of X_xi^{-1}: current gradients of the parameters; the resolved ones are the
         # admissible wave directions of a reduced (symmetric) scene
@@ -93,10 +130,12 @@ class SymbolCheck:
         if self.consistent:
             return 0.0, (np.nan, np.nan)
         mesh, cells = p.mesh, self._cells
-        q = np.asarray(compat.eval_expression(self._eq, mesh, cells)).reshape(-1, 2)
+        tensor = self.kind.order == 2
+        q = np.asarray(compat.eval_expression(self._eq, mesh, cells)).reshape(
+            (-1, 2, 2) if tensor else (-1, 2))
         N = np.asarray(compat.eval_expression(self._en, mesh, cells)).reshape(-1, 2, 2)
         npts = q.shape[0] // max(len(cells), 1)
-        q2 = np.einsum("pi,pi->p", q, q)
+        q2 = np.sum(q.reshape(len(q), -1) ** 2, axis=1)
         keep = q2 > 1e-12
         if self.reduced:
             dirs = [N[:, self.n_fixed, :]]
@@ -106,8 +145,11 @@ class SymbolCheck:
         worst = np.full(q.shape[0], np.inf)
         for n in dirs:
             n = n / np.linalg.norm(n, axis=1)[:, None]
-            C = np.einsum("pij,pkj->pik", _B(p.time_derivative, q, n), _B(p.gauge, q, n))
-            worst = np.minimum(worst, _min_real_eig(C))
+            if tensor:
+                C = tensor_symbol(p.gauge, p.time_derivative, q, n, self.kind.name)
+            else:
+                C = np.einsum("pij,pkj->pik", _B(p.time_derivative, q, n), _B(p.gauge, q, n))
+            worst = np.minimum(worst, min_real_eig(C))
         worst = np.where(keep, worst / np.maximum(q2, 1e-300), np.inf)
         if worst.size:
             k = int(np.argmin(worst))

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import compat, defects, output, plots, signals
+from . import compat, defects, fieldview, output, plots, signals
 
 
 class Snapshots:
@@ -35,8 +35,13 @@ class Snapshots:
             self.flat_mesh = output.FlatMesh(P, cell, p.degree, surf.size,
                                              extrude=surf.cells[0] if surf.reduced else 0)
         fm = self.flat_mesh
-        return {"t": t, "energy": energy, "Y": fm.Y, "D": D,
-                "u": D["u"].reshape(-1, 2)[fm.first], "q": D["q"].reshape(-1, 2)[fm.first]}
+        state = {"t": t, "energy": energy, "Y": fm.Y, "D": D,
+                 "u": D["u"].reshape(-1, 2)[fm.first]}
+        if "q" in D:
+            k = p.sizes["q"]
+            state.update(fieldview.state_entries(p.kind, D["q"].reshape(-1, k)[fm.first], 2,
+                                                 None))
+        return state
 
     def write(self, state: dict | None, tag: str | None = None):
         """Rank 0: write one gathered state (tag None: the next snapshot; "last")."""
@@ -50,11 +55,17 @@ class Snapshots:
             return
         fm, D = self.flat_mesh, state["D"]
         Y = fm.reference_points()
-        u, q, mu = (fm.point_values(D[k]) for k in ("u", "q", "mu"))
+        u = fm.point_values(D["u"])
+        pdata = {"displacement": output.pad3(u), "Y": output.pad3(Y)}
+        if "q" in D:
+            p = self.run.problem
+            k = p.sizes["q"]
+            for key in ("q", "mu"):
+                vals = fm.point_values(D[key]).reshape(-1, k)
+                view = fieldview.point_data(fieldview.state_entries(p.kind, vals, 2, None))
+                pdata.update(view if key == "q" else fieldview.renamed_mu(view))
         name = f"surface_{len(self.pvd):04d}.vtu" if tag is None else f"surface_{tag}.vtu"
-        text = output.vtu_text(output.pad3(Y + u), fm.cells, fm.vtk_type, {
-            "displacement": output.pad3(u), "q": output.pad3(q), "mu": output.pad3(mu),
-            "q_length": np.linalg.norm(q, axis=1), "Y": output.pad3(Y)})
+        text = output.vtu_text(output.pad3(Y + u), fm.cells, fm.vtk_type, pdata)
         folder = self.run.folder
         state["written"] = folder.write_text(name, text)
         if state["written"]:
@@ -94,12 +105,15 @@ class SurfaceSnapshots:
         u = data.get("u", np.zeros_like(data["Y"]))
         state = {"t": t, "energy": energy, "Y": data["Y"], "X": data["Y"] + u, "u": u,
                  "normal": data["normal"], "H": data["H"][:, 0], "tris": self.tris}
-        for k in ("q", "mu"):
-            if k in data:
-                state[k] = data[k]
-        if "q" in state:
-            found = defects.find(state["X"], self.tris, state["q"], state["normal"])
-            state["defects"] = found
+        if "q" in data:
+            state.update(fieldview.state_entries(p.kind, data["q"], 3, state["normal"]))
+            state["mu_view"] = fieldview.state_entries(p.kind, data["mu"], 3, state["normal"])
+            if p.kind.order == 1:
+                state["defects"] = defects.find(state["X"], self.tris, state["q"],
+                                                state["normal"])
+            elif p.kind.order == 2:
+                state["defects"] = defects.find(state["X"], self.tris, state["Q"],
+                                                state["normal"])
         return state
 
     def write(self, state: dict | None, tag: str | None = None):
@@ -116,9 +130,9 @@ class SurfaceSnapshots:
             return
         pdata = {"displacement": state["u"], "normal": state["normal"], "H": state["H"],
                  "Y": state["Y"]}
-        if "q" in state:
-            pdata.update(q=state["q"], q_length=np.linalg.norm(state["q"], axis=1),
-                         mu=state["mu"])
+        pdata.update(fieldview.point_data(state))
+        if "mu_view" in state:
+            pdata.update(fieldview.renamed_mu(fieldview.point_data(state["mu_view"])))
         name = f"surface_{len(self.pvd):04d}.vtu" if tag is None else f"surface_{tag}.vtu"
         text = output.vtu_text(state["X"], self.tris, output.VTK_TRIANGLE, pdata)
         folder = self.run.folder
