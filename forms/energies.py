@@ -41,6 +41,8 @@ class EnergyTerm:
     formula: str = ""
     needs: tuple = ()           # "field", "normal_field", "mean_curvature"
     flat: bool = True           # defined on flat in-plane scenes (no curvature involved)
+    coefficients: tuple = ()    # constructor keywords (numbers), for TERMS and [terms]
+    kinds: tuple = ()           # field kinds the term applies to (() : no field, geometric)
 
     def __init__(self, **coefficients):
         self.coefficients = coefficients
@@ -86,7 +88,12 @@ class Elastic(EnergyTerm):
     needs = ("field", "normal_field")
     coefficient = "L"
 
-    def __init__(self, L):
+    def __init__(self, *value, **named):
+        # one coefficient, positional or by its name (L; K for the vector and scalar terms)
+        if len(value) + len(named) != 1 or (named and self.coefficient not in named):
+            raise TypeError(f"{type(self).__name__} takes one coefficient, "
+                            f"{self.coefficient}")
+        L = value[0] if value else named[self.coefficient]
         super().__init__(**{self.coefficient: L})
         self.K = L
 
@@ -117,6 +124,30 @@ class Gradient(Elastic):
     needs = ("field",)
 
 
+class SurfaceElastic(Elastic):
+    r"""L/2 \int_S |grad_S q|^2 dmu for a 2-tensor on a curved surface: the one-constant
+    energy with the surface derivative of the Cartesian components of P_h q P_h, i.e.
+    ``Elastic`` + ``ExtrinsicCurvature`` (L/2 |nabla q|^2 + L/2 (|II q|^2 + |q II|^2); for
+    Q-tensors the thin-film F_d of Nitschke et al. 2018 with beta = 0) written as one
+    expression, whose variations compile into kernels several times smaller than those of
+    the two parts. energy.csv still reports the two parts (``report_forms``)."""
+
+    name = "elastic"
+    formula = "L/2 |grad_S q|^2 = L/2 |nabla q|^2 + L/2 (|II q|^2 + |q II|^2)"
+    flat = False
+
+    def density(self, geo, q):
+        from .fields import of
+        return 0.5 * self.K * of(geo).surface_gradient_norm2(geo, q)
+
+    def report_forms(self, geo, q) -> dict:
+        """E_extrinsic and E_elastic = E - E_extrinsic, so that the reported parts add up to
+        the energy the flow dissipates (|grad_S q|^2 - |nabla q|^2 - |II q|^2 - |q II|^2 is
+        O(h^2), not zero: n_h is a unit vector only up to O(h^2))."""
+        ext = ExtrinsicCurvature(self.K, order=2).density(geo, q)
+        return {"elastic": (self.density(geo, q) - ext) * geo.dA, "extrinsic": ext * geo.dA}
+
+
 class ExtrinsicCurvature(EnergyTerm):
     r"""K/2 \int_S (|grad_S q|^2 - |nabla q|^2) dmu: the normal parts of the surface
     derivative of the Cartesian components, i.e. the curvature terms of the extrinsic
@@ -138,7 +169,7 @@ class ExtrinsicCurvature(EnergyTerm):
         super().__init__(K=K)
         self.K = K
         if order == 2:
-            self.formula = "K/2 (|II q|^2 + |q II|^2)"
+            self.formula = "L/2 (|II q|^2 + |q II|^2)"
 
     def density(self, geo, q):
         from .fields import of
@@ -220,6 +251,7 @@ class Helfrich(EnergyTerm):
     needs = ("mean_curvature",)
 
     def __init__(self, kappa, H0=0.0):
+        """(H0 = 0: no spontaneous curvature, nothing of it is built)"""
         super().__init__(kappa=kappa, H0=H0)
         self.kappa, self.H0 = kappa, H0
         self.spontaneous = _value(H0) != 0.0
@@ -288,20 +320,43 @@ class Energy:
         return any(type(t).lagrangian is not EnergyTerm.lagrangian for t in self.terms)
 
     def term_forms(self, geo, q) -> dict:
-        return {t.name: t.form(geo, q) for t in self.terms}
+        """The forms energy.csv reports, one per term (or per part, for terms that report
+        parts of themselves: SurfaceElastic)."""
+        out = {}
+        for t in self.terms:
+            parts = getattr(t, "report_forms", None)
+            out.update(parts(geo, q) if parts else {t.name: t.form(geo, q)})
+        return out
 
     def describe(self) -> list[str]:
         return [t.describe() for t in self.terms]
 
 
-# Registry of terms a scene can ask for: scene key -> (term class, coefficient key).
-TERMS = {
-    "frank_oseen": (FrankOseenElastic, "K"),
-    "elastic": (Elastic, "L"),
-    "gradient": (Gradient, "K"),
-    "landau": (Landau, ("a", "c")),
-    "extrinsic": (ExtrinsicCurvature, "K"),
-    "double_well": (DoubleWell, "omega"),
-    "helfrich": (Helfrich, "kappa"),
-    "surface_tension": (SurfaceTension, "sigma"),
-}
+def register_term(cls):
+    """Add an energy term class to TERMS (usable as a decorator). The class needs ``name``,
+    ``coefficients`` (the constructor's keyword arguments, all numbers) and ``kinds`` (the
+    field kinds it applies to; () for purely geometric terms)."""
+    return TERMS.register(cls)
+
+
+def make_term(name: str, const=float, **values):
+    """TERMS[name](**values) with every coefficient passed through ``const``."""
+    cls = TERMS[name]
+    return cls(**{k: const(v) for k, v in values.items()})
+
+
+from gauges.registry import Registry  # noqa: E402
+
+#: Energy terms by name (the [terms] table of a scene, extension scripts, the Taylor tests).
+TERMS = Registry("energy term")
+for _cls, _coeffs, _kinds in (
+        (FrankOseenElastic, ("K",), ("vector",)),
+        (Elastic, ("L",), ("tensor", "qtensor")),
+        (Gradient, ("K",), ("scalar",)),
+        (Landau, ("a", "c"), ("tensor", "qtensor")),
+        (ExtrinsicCurvature, ("K",), ("vector", "tensor", "qtensor")),
+        (DoubleWell, ("omega",), ("vector", "scalar")),
+        (Helfrich, ("kappa", "H0"), ()),
+        (SurfaceTension, ("sigma",), ())):
+    _cls.coefficients, _cls.kinds = _coeffs, _kinds
+    TERMS.register(_cls)

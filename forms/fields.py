@@ -215,6 +215,14 @@ class Tensor(FieldKind):
             D = ufl.as_tensor(P[i, k] * P[j, l] * D[k, l, a], (i, j, a))
         return D[i, j, a] * geo.g_inv[a, b] * D[i, j, b]
 
+    def surface_gradient_norm2(self, geo, q):
+        r"""|grad_S (P_h q P_h)|^2 of the Cartesian components: |nabla q|^2 plus the
+        extrinsic part, in one expression (no projections of the 3-tensor: the cheapest form
+        of the one-constant energy L/2 ||grad_S q||^2, by far the smallest kernels)."""
+        i, j, a, b = ufl.indices(4)
+        D = self.d_xi(geo, self.tangential(geo, q))
+        return D[i, j, a] * geo.g_inv[a, b] * D[i, j, b]
+
     def extrinsic_norm2(self, geo, q):
         # the slots of d_xi(P q P) along n_h: n_h^T d_xi q and d_xi q n_h, i.e. |II q|^2 +
         # |q II|^2 for a tangential q (n.(d_a q) = -(d_a n) q); the normal-normal slot

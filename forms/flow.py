@@ -59,6 +59,9 @@ class FlowModel:
     fixed_normal: object = None         # n_h on a fixed curved surface (a Function)
     aux: list = dc_field(default_factory=list)
     kind: object = None                 # forms.fields kind of the field (default: vector)
+    # "exact": the preconditioner is the Jacobian; "geometry-frozen": the Jacobian of the
+    # residual with the field energy's dependence on the geometry frozen (preconditioner_rows)
+    preconditioner: str = "exact"
 
     def __post_init__(self):
         if self.kind is None:
@@ -118,7 +121,7 @@ def normal_rate(geo, parts, rates):
 
 
 def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
-               quadrature_degree: int) -> FlowForms:
+               quadrature_degree: int, y_frozen=None) -> FlowForms:
     """Residual of the gradient flow (see module docstring)."""
     names = model.block_list()
     blocks = Blocks([(n, k) for n, k, _ in names])
@@ -208,7 +211,67 @@ def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
                     energy_terms=energy.term_forms(geo, q), active=active, lagrangian=L,
                     parts=parts, rates=rates, model=model)
     out.by_block = by_block
+    out.by_block_pc = None
+    if model.preconditioner == "geometry-frozen" and u is not None and q is not None:
+        out.by_block_pc = preconditioner_rows(mesh, chart, model, blocks, y, y_frozen, rates,
+                                              tests, by_block, geo, q, lam, quadrature_degree)
+        active.append("preconditioner: the Jacobian with the field energy's dependence on the "
+                      "geometry frozen (solver.preconditioner = geometry-frozen)")
     return out
+
+
+def preconditioner_rows(mesh, chart, model, blocks, y, y_frozen, rates, tests, by_block, geo,
+                        q, lam, quadrature_degree):
+    r"""The residual rows whose Jacobian is the "geometry-frozen" preconditioner of a
+    matrix-free Newton solve (the operator stays the exact Jacobian, applied by finite
+    differences of the exact residual, so the solution is unchanged).
+
+    The field energy E_f (the terms that need the field) enters as
+        u row     lambda dE_f/dX|_partial[W]    -> left out
+        mu row    -dE_f/dq[s]                   -> with the geometry (u, n_h, H_v) frozen at
+                                                   the state of the last assembly (y_frozen)
+        aux rows  dE_f/dn_h[z] ...              -> left out
+    and everything else (the metric, bending and tension, the gauge term, the transport and
+    tangency terms, the auxiliary definitions) exactly; the constraints are added to the u
+    row by run.problem. Its Jacobian keeps the stiff elastic operator of q and the geometric
+    operator of u and drops the second derivatives of E_f with respect to the geometry: for a
+    2-tensor on a moving surface those are kernels of megabytes of C that take tens of
+    minutes to compile."""
+    field_terms = [t for t in model.energy if "field" in t.needs]
+    rest_terms = [t for t in model.energy if "field" not in t.needs]
+    parts_f = blocks.split(y_frozen)
+    nh_f = parts_f.get("nh", model.fixed_normal)
+    geo_f = SurfaceGeometry(mesh, chart, parts_f["u"], quadrature_degree,
+                            normal_field=nh_f if chart.m - chart.surface_dim > 0 else None)
+    geo_f.aux = {"H": parts_f.get("H")}
+    geo_f.field_kind = model.kind
+    L_field_f = sum(t.lagrangian(geo_f, q) for t in field_terms) * geo_f.dA
+    parts = blocks.split(y)
+    L_rest = None
+    if rest_terms:
+        L_rest = sum(t.lagrangian(geo, q) for t in rest_terms) * geo.dA
+    for a in model.aux:
+        x = a.lagrangian(geo, parts)
+        if x is not None:
+            L_rest = x if L_rest is None else L_rest + x
+    kind, m = model.kind, model.m
+    mu = kind.value(parts["mu"], m)
+    W = tests["u"]
+    rows = {"u": metric(model, geo, rates["u"], W) * geo.dA}
+    if L_rest is not None:
+        rows["u"] += lam * partial(L_rest, y, blocks, u=W)
+    inj = kind.family.injected_gauge_term(model.gauge, geo, mu, q, W)
+    if inj is not None:
+        rows["u"] += lam * inj * geo.dA
+    rows["q"] = by_block["q"]
+    rows["mu"] = ufl.inner(mu, kind.value(tests["mu"], m)) * geo.dA \
+        - partial(L_field_f, y, blocks, q=tests["mu"])
+    if L_rest is not None:
+        rows["mu"] = rows["mu"] - partial(L_rest, y, blocks, q=tests["mu"])
+    for n in blocks.names:
+        if n not in ("u", "q", "mu") and L_rest is not None:
+            rows[n] = partial(L_rest, y, blocks, **{n: tests[n]})
+    return rows
 
 
 def velocity_functional(flow: FlowForms, W, mobility, y):

@@ -18,15 +18,18 @@ SYSTEM_PYTHON = "/usr/bin/python3"
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def ensure_system_python(module: str):
+def ensure_system_python(module: str | None = None, script: str | None = None):
+    """Re-execute ``-m module`` (or the script file) with the system Python when this one
+    cannot import dolfinx."""
     if importlib.util.find_spec("dolfinx") is not None:
         return
+    target = ["-m", module] if script is None else [os.path.abspath(script)]
     if os.path.realpath(sys.executable) != os.path.realpath(SYSTEM_PYTHON) and \
             os.path.exists(SYSTEM_PYTHON):
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [p for p in
                                              env.get("PYTHONPATH", "").split(os.pathsep) if p])
-        os.execve(SYSTEM_PYTHON, [SYSTEM_PYTHON, "-m", module] + sys.argv[1:], env)
+        os.execve(SYSTEM_PYTHON, [SYSTEM_PYTHON] + target + sys.argv[1:], env)
     sys.stderr.write("gaugeflow: error: dolfinx is not installed for this Python; run "
                      "./run/tests or ./run/demo once (they install the Debian packages), then "
                      f"use {SYSTEM_PYTHON}\n")

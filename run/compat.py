@@ -60,6 +60,18 @@ def element(mesh, family: str, degree: int, shape: tuple[int, ...] = ()):
     return basix.ufl.element(family, mesh.basix_cell(), degree, shape=shape if shape else None)
 
 
+def dof_coordinates(V):
+    """V.tabulate_dof_coordinates(), also for a blocked space of one component (which
+    DOLFINx 0.5 calls mixed and refuses): the scalar Lagrange space of the same degree
+    numbers its nodes alike."""
+    try:
+        return V.tabulate_dof_coordinates()
+    except RuntimeError:
+        el = V.ufl_element()
+        deg = el.degree() if callable(getattr(el, "degree", None)) else el.degree
+        return function_space(V.mesh, element(V.mesh, "Lagrange", deg)).tabulate_dof_coordinates()
+
+
 def mixed_element(elements):
     if OLD:
         return ufl.MixedElement(list(elements))

@@ -9,8 +9,9 @@ from mpi4py import MPI
 
 from forms import auxiliary
 from forms.constraints import CONSTRAINTS
-from forms.energies import (DoubleWell, Elastic, Energy, ExtrinsicCurvature, FrankOseenElastic,
-                            Gradient, Helfrich, Landau, SurfaceTension)
+from forms.energies import (make_term, DoubleWell, Elastic, Energy, ExtrinsicCurvature, FrankOseenElastic,
+                            Gradient, Helfrich, Landau, SurfaceElastic,
+                            SurfaceTension)
 from forms.fields import KINDS, qtensor_from_director
 from forms.flow import FlowModel
 from . import surfaces
@@ -30,6 +31,18 @@ def matrix_free(scene) -> bool:
     """solver.jacobian: "auto" is matrix-free on closed surfaces (run.stepper)."""
     j = scene["solver"]["jacobian"]
     return j == "matrix-free" or (j == "auto" and not is_flat(scene))
+
+
+def preconditioner(scene) -> str:
+    """solver.preconditioner: "auto" is geometry-frozen for 2-tensors on moving closed
+    surfaces with the matrix-free operator (their exact Jacobian compiles for tens of
+    minutes), exact otherwise."""
+    p = scene["solver"]["preconditioner"]
+    if p != "auto":
+        return p
+    tensor = scene["field"]["kind"] in ("tensor", "qtensor")
+    moving = scene["flow"]["motion"] != "none"
+    return "geometry-frozen" if tensor and moving and matrix_free(scene) else "exact"
 
 
 def has_field(scene) -> bool:
@@ -57,10 +70,13 @@ def build_energy(scene: dict, const=float):
     elif kind in ("tensor", "qtensor"):
         # one-constant L/2 |grad_S q|^2 = intrinsic + extrinsic part, Landau bulk terms
         Lc = const(e["L"])
-        terms.append(Elastic(Lc))
-        if not is_flat(scene):
-            terms.append(ExtrinsicCurvature(Lc, order=2))
+        terms.append(Elastic(Lc) if is_flat(scene) else SurfaceElastic(Lc))
         terms.append(Landau(const(e["a"]), const(e["c"])))
+    for name, values in scene.get("terms", {}).items():
+        if any(t.name == name for t in terms):
+            raise InputError(f"[terms.{name}] is already part of the scene's energy (set its "
+                             "coefficient in [energy] instead)")
+        terms.append(make_term(name, const, **values))
     if e["kappa"] > 0:
         terms.append(Helfrich(const(e["kappa"]), const(e["H0"]) if e["H0"] != 0 else 0.0))
     if e["sigma"] > 0:
@@ -87,7 +103,7 @@ def build_model(scene: dict, energy, m: int) -> FlowModel:
                      time_derivative=fam.TIME_DERIVATIVES[f["time_derivative"]] if field
                      else None,
                      motion=f["motion"], field=field, m=m, normal_penalty=NORMAL_PENALTY,
-                     aux=aux, kind=kind)
+                     aux=aux, kind=kind, preconditioner=preconditioner(scene))
 
 
 def unknowns_per_node(scene: dict) -> int:

@@ -72,8 +72,12 @@ class GradientFlow:
         self.mobility_value = float(mobility)
         self.lam = fem.Constant(mesh, PETSc.ScalarType(mobility))
 
+        # the state at the last preconditioner assembly (solver.preconditioner =
+        # geometry-frozen: forms.flow.preconditioner_rows)
+        self.y_frozen = fem.Function(self.W, name="y_frozen")
         self.flow = flow_forms_mod.flow_forms(mesh, surface.chart, model, self.y, self.ydot, v,
-                                              self.lam, quadrature_degree)
+                                              self.lam, quadrature_degree,
+                                              y_frozen=self.y_frozen)
         self.geo = self.flow.geo
         self.names = self.flow.blocks.names
         self.shift = fem.Constant(mesh, PETSc.ScalarType(1.0))
@@ -88,14 +92,20 @@ class GradientFlow:
         self.dQ_forms = [partial(Q, self.y, self.flow.blocks, u=self.flow.blocks.split(v)["u"])
                          for Q in self._Q_forms]
         by_block = dict(self.flow.by_block)
+        pc_rows = dict(self.flow.by_block_pc) if self.flow.by_block_pc else None
         for c, dQ in zip(self.c, self.dQ_forms):
             F = F + self.lam * c * dQ
             by_block["u"] = by_block["u"] + self.lam * c * dQ
+            if pc_rows is not None:
+                pc_rows["u"] = pc_rows["u"] + self.lam * c * dQ
+        #: the compiled Jacobian is exact, or the geometry-frozen preconditioner (only for a
+        #: matrix-free Newton operator, run.stepper)
+        self.exact_jacobian = pc_rows is None
         self.F_form = F
         if self.geo.codim == 0:
             J = [ufl.derivative(F, self.y, dy) + self.shift * ufl.derivative(F, self.ydot, dy)]
         else:
-            J = self._jacobian_blocks(by_block, dy)
+            J = self._jacobian_blocks(by_block if pc_rows is None else pc_rows, dy)
 
         # Collapsed block spaces (every block has the same element) and their maps into y.
         # The space of one block (m components) and, per block, the indices of its entries
@@ -191,7 +201,11 @@ class GradientFlow:
         return out
 
     def assemble_jacobian(self, A):
-        """A := dF/dy + shift dF/dydot at the state (A's entries are replaced)."""
+        """A := dF/dy + shift dF/dydot at the state (A's entries are replaced); with the
+        geometry-frozen preconditioner, that of its rows at the current state."""
+        if not self.exact_jacobian:
+            self.y_frozen.x.array[:] = self.y.x.array
+            self.y_frozen.x.scatter_forward()
         A.zeroEntries()
         for a in self._J_parts:
             fem_petsc.assemble_matrix(A, a)

@@ -10,6 +10,7 @@ Nothing here needs PETSc or dolfinx: a scene is checked completely before they s
 from __future__ import annotations
 
 import copy
+import math
 import difflib
 import os
 import stat
@@ -52,6 +53,13 @@ def apply_override(data: dict, assignment: str):
     key, text = assignment.split("=", 1)
     key = key.strip()
     parts = key.split(".")
+    if len(parts) == 3 and parts[0] == "terms" and all(parts):
+        # --set terms.NAME.coefficient=value
+        t = data.setdefault("terms", {})
+        if not isinstance(t, dict) or not isinstance(t.setdefault(parts[1], {}), dict):
+            raise InputError(f"--set {key!r}: terms.{parts[1]} is not a table in the scene")
+        t[parts[1]][parts[2]] = parse_value(text.strip())
+        return
     if len(parts) != 2 or not all(parts):
         raise InputError(f"--set {abbreviate(key, 60)!r}: keys look like section.name, e.g. "
                          f"energy.K (sections: {', '.join(SCHEMA)})")
@@ -119,6 +127,9 @@ def validate(data: dict, base: Path | None = None) -> dict:
                              f"{_suggest(sec, SCHEMA)} (sections: {', '.join(SCHEMA)})")
         if not isinstance(table, dict):
             raise InputError(f"[{sec}] must be a table, not {show(table)}")
+        if sec == "terms":
+            out["terms"] = _terms_table(table)
+            continue
         if sec == "petsc":
             if len(table) > MAX_PETSC_ENTRIES:
                 raise InputError(f"[petsc] has {len(table)} entries (at most "
@@ -169,6 +180,7 @@ def _surface_checks(s: dict, given: set, base: Path | None):
     ncomp = 2 if flat else 3
     allowed = {"x", "y"} if flat else {"x", "y", "z"}
     _field_checks(s, given, changed, flat)
+    _terms_checks(s, flat)
     for sec, key in (("surface", "displacement"), ("field", "initial"), ("field", "director")):
         v = s[sec][key]
         if key != "displacement":
@@ -220,6 +232,11 @@ def _surface_checks(s: dict, given: set, base: Path | None):
                 raise InputError(f"constraints.{k} on a fixed surface (flow.motion = \"none\")")
     if e["H0"] != 0 and e["kappa"] == 0:
         raise InputError(f"energy.H0 = {e['H0']:g} needs a bending rigidity energy.kappa > 0")
+    if s["solver"]["preconditioner"] == "geometry-frozen" and (
+            s["solver"]["jacobian"] == "assembled" or (flat and s["solver"]["jacobian"] == "auto")):
+        raise InputError("solver.preconditioner = \"geometry-frozen\" is a preconditioner for "
+                         "the matrix-free operator only; set solver.jacobian = \"matrix-free\" "
+                         "(or use solver.preconditioner = \"exact\")")
     c = s["constraints"]
     if ("constraints", "stiffness") in changed and not (c["area"] or c["volume"]):
         raise InputError("constraints.stiffness is set but neither constraints.area nor "
@@ -262,6 +279,8 @@ def _field_checks(s: dict, given: set, changed: set, flat: bool):
             raise InputError(f"flow.{key} = {show(name)} is not a {reg.kind} (field.kind = "
                              f"{show(kind_name)}); known: {', '.join(reg)}")
     has_director = ("field", "director") in changed or ("field", "order") in changed
+    if not fld["initial"]:
+        given = given - {("field", "initial")}
     if has_director and kind_name != "qtensor":
         raise InputError(f"field.director and field.order describe a Q-tensor (field.kind = "
                          f"\"qtensor\"), not field.kind = {show(kind_name)}")
@@ -290,6 +309,45 @@ def _field_checks(s: dict, given: set, changed: set, flat: bool):
         raise InputError(f"field.initial = {show(fld['initial'])}: field.kind = "
                          f"{show(kind_name)} on {'the flat rectangle' if flat else 'a closed surface'} "
                          f"needs {what}")
+
+
+def _terms_table(table: dict) -> dict:
+    """[terms.NAME] tables: energy terms registered in forms.energies.TERMS (built-in or by
+    an extension script) with their coefficients, e.g. [terms.ldg_coupling] beta = 0.2."""
+    from forms.energies import TERMS
+    out = {}
+    for name, coeffs in table.items():
+        if name not in TERMS:
+            raise InputError(f"[terms.{abbreviate(str(name), 40)}]: no energy term of that name "
+                             f"is registered{_suggest(name, TERMS)} (known: "
+                             f"{', '.join(TERMS)}; an extension script registers its own)")
+        cls = TERMS[name]
+        if not isinstance(coeffs, dict):
+            raise InputError(f"terms.{name} = {show(coeffs)} must be a table of the term's "
+                             f"coefficients ({', '.join(cls.coefficients)})")
+        for k, v in coeffs.items():
+            if k not in cls.coefficients:
+                raise InputError(f"unknown coefficient 'terms.{name}.{abbreviate(str(k), 40)}' "
+                                 f"(the term {name} has: {', '.join(cls.coefficients)})")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or _too_big(v) or \
+                    not math.isfinite(v):
+                raise InputError(f"terms.{name}.{k} = {show(v)}: must be a finite number")
+        out[name] = {k: float(v) for k, v in coeffs.items()}
+    return out
+
+
+def _terms_checks(s: dict, flat: bool):
+    from forms.energies import TERMS
+    kind = s["field"]["kind"]
+    for name in s.get("terms", {}):
+        cls = TERMS[name]
+        if cls.kinds and kind not in cls.kinds:
+            raise InputError(f"[terms.{name}] applies to field.kind = "
+                             f"{' or '.join(repr(k) for k in cls.kinds)}, not to "
+                             f"field.kind = {show(kind)}")
+        if flat and not cls.flat:
+            raise InputError(f"[terms.{name}] needs a curved surface (it involves the "
+                             "curvature); the flat rectangle has none")
 
 
 def _mesh_file(s: dict, base: Path | None):

@@ -117,6 +117,8 @@ def _expr_list(v):
 def _field_initial(v):
     """Cartesian components: a list of 1-9 expressions, or a matrix (list of rows) of
     2x2 or 3x3 expressions (2-tensor kinds); the number is checked with the field kind."""
+    if v == []:        # a Q-tensor given by field.director (a validated scene)
+        return None
     if isinstance(v, list) and v and all(isinstance(r, list) for r in v):
         if len(v) not in (2, 3) or any(len(r) != len(v) for r in v):
             return "a matrix of components must be 2x2 or 3x3 (a list of rows)"
@@ -298,6 +300,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                     "Newton iterations (and after failures or large step "
                                     "changes); 1: plain LU every iteration; 0: automatic (1 "
                                     "in 1D, 5 in 2D)", _count(0, 1000)),
+        "preconditioner": Key(str, "auto", "what the reused preconditioner is built from: "
+                              "\"exact\" (the Jacobian) or \"geometry-frozen\" (the Jacobian with "
+                              "the field energy's dependence on the surface frozen: far smaller "
+                              "kernels, for the matrix-free operator only); auto: geometry-frozen "
+                              "for 2-tensors on moving closed surfaces, exact otherwise",
+                              _one_of(["auto", "exact", "geometry-frozen"])),
         "jacobian": Key(str, "auto", "the operator of GMRES: \"assembled\" (the exact Jacobian, "
                         "assembled every Newton iteration) or \"matrix-free\" (finite "
                         "differences of the residual, PETSc MFFD; only the reused preconditioner "
@@ -334,6 +342,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                              "a .vtu file)", _count(1, 10 ** 7)),
         "max_steps": Key(int, 10_000_000, "most time steps of one run", _count(1, 10 ** 12)),
     },
+    "terms": {},  # free-form: [terms.NAME] coefficients of registered energy terms
     "petsc": {},  # free-form: options set under the solver's prefix (e.g. snes_rtol = 1e-8)
 }
 

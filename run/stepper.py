@@ -54,7 +54,9 @@ class TimeStepper:
         # GMRES on finite differences of the residual, preconditioned by the reused LU of an
         # assembled Jacobian: on closed surfaces a Jacobian costs ~250 residuals (0.5 s
         # against 2 ms on the FO-Helfrich sphere at 642 vertices), GMRES needs a handful
-        self.matrix_free = bool(matrix_free) and p.reuse > 1
+        # (an inexact compiled Jacobian, the geometry-frozen preconditioner, is only ever a
+        # preconditioner: the Newton operator is then matrix-free)
+        self.matrix_free = (bool(matrix_free) and p.reuse > 1) or not p.exact_jacobian
         self.prefix = p.prefix
         self.reuse = p.reuse
         self._since, self._failures_seen, self._built_shift = 0, 0, None

@@ -179,7 +179,8 @@ class ClosedSurface:
 
     def dof_points(self, V) -> np.ndarray:
         """Reference (Cartesian) coordinates of the dof points of V (owned + ghost)."""
-        return V.tabulate_dof_coordinates()[:, :3]
+        from . import compat
+        return compat.dof_coordinates(V)[:, :3]
 
     def interpolate(self, f, fn) -> float:
         """Set a (blocked) Lagrange function from ``fn(points (n, 3)) -> (n, bs)`` at its dof
