@@ -262,8 +262,8 @@ class GradientFlow:
 
     def nodal_normals(self):
         """Unit normals at the nodes of the fields' tangent space (None on flat scenes)."""
-        if self.geo.codim == 0:
-            return None
+        if self.geo.codim == 0 or ("nh" not in self.names and self.geo.n_field is None):
+            return None     # flat in-plane scenes; a scalar field needs no tangent space
         n = self.dof_values("nh") if "nh" in self.names else \
             self.dof_values(None, self.geo.n_field)
         return n / np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]

@@ -313,7 +313,7 @@ def _field_checks(s: dict, given: set, changed: set, flat: bool):
 
 def _terms_table(table: dict) -> dict:
     """[terms.NAME] tables: energy terms registered in forms.energies.TERMS (built-in or by
-    an extension script) with their coefficients, e.g. [terms.ldg_coupling] beta = 0.2."""
+    an extension script) with their coefficients, e.g. [terms.NAME] coefficient = 0.2."""
     from forms.energies import TERMS
     out = {}
     for name, coeffs in table.items():

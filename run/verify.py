@@ -158,7 +158,9 @@ def taylor_rate(term, block="q", field_kind="vector", surface="sphere", **kw) ->
     """The smallest observed order of the second-order Taylor remainder (2 for a correct
     derivative; inf where E is affine in the block or does not depend on it)."""
     dE, first, second = taylor_remainders(term, block, field_kind, surface, **kw)
-    if max(second) < 1e-12 * max(max(first), 1e-300) or max(second) < 1e-15:
+    # affine in the block (or independent of it): the second-order remainder is round-off
+    # (for a smooth non-affine term it is ~h times the first-order one, 1e-3 here)
+    if max(second) < 1e-9 * max(max(first), 1e-300) or max(second) < 1e-15:
         return math.inf
     r = np.log2(np.array(second[:-1]) / np.array(second[1:]))
     return float(r.min())

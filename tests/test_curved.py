@@ -641,8 +641,8 @@ def test_energy_term_taylor_curved(term, block):
     generic state (a term that does not depend on a block has dE = 0 and E unchanged)."""
     from forms.energies import TERMS
     name = term.split("-")[0]
-    cls, coeff = TERMS[name]
-    kw = {coeff: 0.7}
+    cls = TERMS[name]
+    kw = {cls.coefficients[0]: 0.7}
     if term == "helfrich-H0":
         kw["H0"] = 0.4
     S = build_surface("sphere", 1, 1, radius=1.0)

@@ -48,12 +48,14 @@ def scalar(a):
     return MPI.COMM_WORLD.allreduce(fem.assemble_scalar(compat.compile_form(a)), op=MPI.SUM)
 
 
-@pytest.mark.parametrize("term", [t for t, (cls, _) in TERMS.items() if cls.flat])
+@pytest.mark.parametrize("term", [t for t, cls in TERMS.items()
+                                  if cls.flat and "vector" in cls.kinds])
 @pytest.mark.parametrize("block", ["u", "q"])
 @pytest.mark.parametrize("degree", [1, 2])
 @pytest.mark.parametrize("symmetry", ["y1", "none"])
 def test_energy_term_taylor(term, block, degree, symmetry):
-    cls, coeff = TERMS[term]
+    cls = TERMS[term]
+    (coeff,) = cls.coefficients
     S = surfaces.periodic_rectangle(MPI.COMM_WORLD, (1.0, 1.0),
                                     (4, 12) if symmetry == "y1" else (6, 6), symmetry)
     V = compat.function_space(S.mesh, compat.element(S.mesh, "Lagrange", degree, shape=(2,)))

@@ -221,7 +221,8 @@ def test_flow_residual_jacobian_taylor_tensor(gauge, td):
     sc = qtensor_scene(flow={"gauge": gauge, "time_derivative": td},
                        surface={"symmetry": "none", "cells": [4, 4],
                                 "displacement": ["0.05*sin(2*pi*y)", "0.02*cos(2*pi*x)"]},
-                       field={"director": ["cos(pi/8*sin(pi*y)**2+x)", "sin(pi/8*sin(pi*y)**2+x)"]})
+                       field={"director": ["cos(pi/8*sin(pi*y)**2+0.3*sin(2*pi*x))",
+                                           "sin(pi/8*sin(pi*y)**2+0.3*sin(2*pi*x))"]})
     p = build_problem(sc)
     set_initial_state(p, sc)
     r = np.random.default_rng(1)

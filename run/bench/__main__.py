@@ -1,9 +1,10 @@
-"""python3 -m run.bench {accuracy,hard,profile,curved} [--quick] [--docs DIR] [--work DIR]
+"""python3 -m run.bench {accuracy,hard,profile,curved,tensor} [--quick] [--docs DIR] [--work DIR]
 
 accuracy: error against wall time (docs/accuracy.{csv,png,md})
 hard:     the hard cases (docs/hard_cases.{csv,md})
 profile:  where the time goes (docs/performance.md)
 curved:   closed surfaces: accuracy against cost, hard cases, time per step (docs/curved.md)
+tensor:   scalar, 2-tensor and Q-tensor fields, the LdG-Helfrich sphere (docs/tensor.md)
 --quick writes *_quick files (a small version, minutes instead of tens of minutes).
 """
 from __future__ import annotations
@@ -19,7 +20,7 @@ from run import cli
 def _main(ctx, argv):
     ours, petsc = split_petsc_args(argv, {"--docs", "--work"})
     ap = cli.ArgumentParser(prog="python3 -m run.bench", description=__doc__.split("\n\n")[0])
-    ap.add_argument("what", choices=["accuracy", "hard", "profile", "curved"])
+    ap.add_argument("what", choices=["accuracy", "hard", "profile", "curved", "tensor"])
     ap.add_argument("--quick", action="store_true", help="small version")
     ap.add_argument("--docs", default="docs", help="where the results go (default docs/)")
     ap.add_argument("--work", default=None, help="run folders (default results/bench_<what>)")
@@ -43,6 +44,8 @@ def _main(ctx, argv):
         from run.bench import hard as mod
     elif a.what == "curved":
         from run.bench import curved as mod
+    elif a.what == "tensor":
+        from run.bench import tensor as mod
     else:
         from run.bench import profile as mod
     mod.main(a.quick, docs, work)

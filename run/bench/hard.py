@@ -64,14 +64,15 @@ def analyse(r) -> dict:
     E = e["energy"]
     # integrated energy law: E(t_end) - E(0) against the sum of tau * predicted rate
     pred_sum = float(np.nansum(e["dt"][1:] * e["rate_predicted_step"][1:])) if len(E) > 1 else 0.0
-    balance = abs((E[-1] - E[0]) - pred_sum) / abs(E[0])
+    # (relative to the larger of |E|, |E_end - E_0|: energies with Landau terms are negative)
+    balance = abs((E[-1] - E[0]) - pred_sum) / max(abs(E[0]), abs(E[-1]), abs(E[-1] - E[0]))
     dE = np.diff(E)
     rises = dE > 1e-12 * np.abs(E[:-1])
     rise_txt = ""
     if rises.any():
         k = np.nonzero(rises)[0]
         rise_txt = (f"E rises in {rises.sum()} steps, t in [{e['t'][k[0]]:.3g}, "
-                    f"{e['t'][k[-1] + 1]:.3g}], by up to {np.max(dE[k] / E[k]):.2g} (relative)")
+                    f"{e['t'][k[-1] + 1]:.3g}], by up to {np.max(dE[k] / np.abs(E[k])):.2g} (relative)")
     return {"outcome": outcome, "worst_rate_mismatch": worst, "energy_balance_error": balance,
             "median_local_mismatch": float(np.median(local)) if local.size else 0.0,
             "stop_kind": r.stop.kind if r.stop else "", "t_reached": float(e["t"][-1]),
