@@ -1,5 +1,10 @@
 r"""The L2-gradient flow of a surface energy with a tangential field, as one DAE.
 
+The field q is of any kind (forms.fields: scalar, vector, 2-tensor, Q-tensor), mu of the same
+kind; Psi, Phi and the tangency correction come from the kind and its gauge family by tensor
+order (gauges.FAMILIES): Psi[W] q reads Psi_1 q + q Psi_2^T for 2-tensors, P_h q P_h the
+tangential part, and the Q-tensor projection Pi_Q replaces P_h (forms.fields).
+
 State y = (u, q, mu, aux...): displacement (X = Y + u), Cartesian field components, the
 molecular field mu ~ dE/dq carried as an unknown (so the injected gauge term needs first
 derivatives only), and the auxiliary unknowns that carry curvature (forms.auxiliary). Only the

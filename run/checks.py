@@ -137,7 +137,10 @@ class EnergyDecreases:
         r = self.run
         E_prev = r.last_row["energy"]
         rise = E_new - E_prev
-        if not (rise > self.noise * abs(E_prev) and rise > 1e-14 * abs(r.E0)):
+        # (relative to the larger of |E_prev|, |E0|: energies with Landau terms pass through
+        # zero, where |E_prev| alone would make solver noise a rise)
+        scale = max(abs(E_prev), abs(r.E0))
+        if not (rise > self.noise * scale and rise > 1e-14 * abs(r.E0)):
             return None
         if dt / 2 < r.scene["time"]["dt_min"]:
             raise RunStopped("dt-underflow", f"the energy of this consistent pair rises "

@@ -302,10 +302,11 @@ def _field_checks(s: dict, given: set, changed: set, flat: bool):
         fld["initial"] = list(FIELD_DEFAULTS[kind_name][0 if flat else 1])
     n = kind.n_initial(m)
     if len(fld["initial"]) != n:
+        word = {2: "two", 3: "three", 4: "four", 9: "nine"}
         what = {0: "one expression (the scalar field)",
-                1: f"{m} expressions (one per Cartesian component)",
-                2: f"{m * m} expressions (the {m}x{m} Cartesian components, row by row, or a "
-                   "list of rows)"}[kind.order]
+                1: f"{word[m]} expressions (one per Cartesian component)",
+                2: f"{word[m * m]} expressions (the {m}x{m} Cartesian components, row by row, "
+                   "or a list of rows)"}[kind.order]
         raise InputError(f"field.initial = {show(fld['initial'])}: field.kind = "
                          f"{show(kind_name)} on {'the flat rectangle' if flat else 'a closed surface'} "
                          f"needs {what}")
