@@ -85,10 +85,18 @@ class TimeStepper:
             # iterations instead of 4 on sphere_fo_helfrich); full Newton steps, and the time
             # step control retries with a smaller step if Newton fails
             defaults["snes_linesearch_type"] = "basic"
+        persistent = {}
         chosen_pc = petsc_options.command_line_options().get(
             self.prefix + "pc_type", p.petsc_options.get("pc_type", "lu"))
         if solver and chosen_pc in ("lu", "cholesky"):
             defaults["pc_factor_mat_solver_type"] = solver
+            if solver == "mumps":
+                # MUMPS sizes its workspace from the analysis; numerical pivoting on the
+                # compressed cells of a fine 1D mesh (a Q-tensor at 800 P2 cells) needed more
+                # (INFOG(1) = -9) and Newton then failed with DIVERGED_LINEAR_SOLVE: allow
+                # 200 % more than estimated instead of MUMPS's default 20-35 %. The factor
+                # reads it at every factorization, so it stays in the database for the run
+                persistent["mat_mumps_icntl_14"] = 200
         if self.matrix_free:
             defaults["snes_mf_operator"] = "true"
             # Eisenstat-Walker forcing terms: a finite-difference operator is accurate to
@@ -108,6 +116,8 @@ class TimeStepper:
         # first step, so that unused_options() can tell which of its entries nothing read
         self._scene_names = petsc_options.set_defaults(self.prefix, p.petsc_options)
         names = [n for n in names if n not in self._scene_names]
+        self._persistent_names = petsc_options.set_defaults(self.prefix, persistent,
+                                                            p.petsc_options)
         ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
         ts.setEquationType(PETSc.TS.EquationType.IMPLICIT)
         ts.setIFunction(self._ifunction, self._Fvec)
@@ -155,12 +165,14 @@ class TimeStepper:
         solver object has read (call after the first step: some are read only by the first
         factorization); the [petsc] entries are removed from the database afterwards."""
         left = petsc_options.unused_prefixed(self.prefix)
-        self.release_options()
+        petsc_options.clear(self._scene_names)     # (our persistent ones stay for the run)
+        self._scene_names = []
         return left
 
     def release_options(self):
-        petsc_options.clear(self._scene_names)
+        petsc_options.clear(self._scene_names + self._persistent_names)
         self._scene_names = []
+        self._persistent_names = []
 
     # -- callbacks ----------------------------------------------------------------------------
     def _load(self, x, xdot=None):

@@ -381,6 +381,7 @@ def test_residual_jacobian_taylor_curved(case):
         first.append(rh.norm())
         rh.axpy(-h, Jd)
         second.append(rh.norm())
+    st.release_options()     # what a run does at its end (no options left in the database)
     assert min(np.log2(np.array(second[:-1]) / second[1:])) > 1.9, second
     assert np.log2(first[0] / first[-1]) / 3 == pytest.approx(1.0, abs=0.1)   # a real O(h)
 

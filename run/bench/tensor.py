@@ -3,7 +3,7 @@ cost, hard cases, and the LdG-Helfrich sphere for two gauges (docs/tensor.md).
 
 1. flat_qtensor_1d for the six consistent models: E at the snapshot times, steps, wall time.
 2. Accuracy against cost: E(1) of the flat Q-tensor scene (jaumann) against a reference
-   (P2, 1600 cells, BDF2, tau = 1e-4), by degree and cells, adaptive implicit Euler
+   (P2, 800 cells, adaptive BDF2 at 1e-8), by degree and cells, adaptive implicit Euler
    (the scene's scheme) and BDF2.
 3. Hard cases: isotropic melting (a > 0), a deep quench (a = -50, c = 100), defects that
    annihilate on the fixed sphere (strong noise: the count at the snapshots), the ill-posed
@@ -55,12 +55,17 @@ def consistent(work: Path, quick: bool) -> list[dict]:
 
 
 def accuracy(work: Path, quick: bool) -> list[dict]:
+    # reference: P2, 800 cells, adaptive BDF2 at rtol = atol = 1e-8 (400 cells at 1e-7 agree
+    # to 6e-7 relative)
     ref_sc = scene("flat_qtensor_1d", ["flow.gauge=jaumann", "time.t_end=1",
                                        "output.times=[1.0]", "discretization.degree=2",
-                                       f"surface.cells=[4,{400 if quick else 1600}]",
-                                       "time.scheme=\"bdf2\"", "time.adaptive=false",
-                                       "time.dt=1e-4" if not quick else "time.dt=5e-4"])
+                                       f"surface.cells=[4,{200 if quick else 800}]",
+                                       "time.scheme=\"bdf2\"", "time.rtol=1e-8",
+                                       "time.atol=1e-8"])
     ref = resumable(ref_sc, work / "acc_ref")
+    if ref.status != "completed":
+        raise RuntimeError(f"the reference run of the accuracy benchmark did not complete: "
+                           f"{ref.summary.get('stop')}")
     E_ref = float(read_energy_csv(Path(ref.out) / "energy.csv")["energy"][-1])
     rows = []
     for deg in (1, 2):
@@ -141,7 +146,14 @@ def hard(work: Path, quick: bool) -> list[dict]:
 
 
 def _script(out: Path, sets: list[str]) -> dict:
-    """The extension script as a user runs it (a subprocess); its summary and files."""
+    """The extension script as a user runs it (a subprocess); its summary and files (with
+    GAUGEFLOW_BENCH_RESUME=1 a completed run of the same settings is kept)."""
+    import os
+    f = out / "summary.json"
+    if os.environ.get("GAUGEFLOW_BENCH_RESUME") == "1" and f.exists():
+        s = json.loads(f.read_text())
+        if s.get("status") == "completed" and s.get("bench_sets") == sets:
+            return {"code": 0, "summary": s, "wall": s["wall_time_s"]["total"], "line": ""}
     script = ROOT / "run/extensions/ldg_helfrich.py"
     sc = ROOT / "run/scenes/sphere_ldg_helfrich.toml"
     cmd = [sys.executable, str(script), str(sc), "--out", str(out), "--overwrite",
@@ -152,12 +164,17 @@ def _script(out: Path, sets: list[str]) -> dict:
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     s = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
+    if s:
+        s["bench_sets"] = sets
+        atomic_text(out / "summary.json", json.dumps(s, indent=1))
     return {"code": p.returncode, "summary": s, "wall": wall, "line": p.stdout.strip()[-300:]}
 
 
 def ldg(work: Path, quick: bool) -> list[dict]:
     rows = []
-    for g in ("material", "jaumann"):
+    # material and upper-upper: under normal motion G[V] = -v II is symmetric, so A[V] = 0 and
+    # Jaumann coincides with material (up to the penalized tangential velocity)
+    for g in ("material", "upper-upper"):
         out = work / f"ldg_{g}"
         sets = [f"flow.gauge={g}"] + (["time.t_end=2", "output.times=[0.0,2.0]"] if quick else [])
         res = _script(out, sets)
@@ -181,7 +198,8 @@ def ldg(work: Path, quick: bool) -> list[dict]:
                      "area_drift": float(e["area_drift"][-1]) if "area_drift" in e else None,
                      "reduced_volume": float(e["reduced_volume"][-1]) if "reduced_volume" in e
                      else None,
-                     "ranges": res["summary"].get("ranges"),
+                     "ranges": {k: v for k, v in (res["summary"].get("final") or {}).items()
+                                if k.endswith("_range")},
                      "defects": [dict(zip(("x", "y", "z", "charge"), map(float, x[1:5])))
                                  for x in d if float(x[0]) == t_last],
                      "angles": ang, "wall_s": res["wall"], "geometry": geo})
@@ -204,7 +222,8 @@ def main(quick: bool, docs: Path, work: Path):
             "(gauges/tensor.py), so their rows agree to round-off.", "",
             md_table(six, cols, float_fmt=".10g"), "",
             "## Accuracy against cost (E(1), Jaumann)", "",
-            f"Reference E(1) = {E_ref:.12g} (P2, {400 if quick else 1600} cells, BDF2, fixed tau). "
+            f"Reference E(1) = {E_ref:.12g} (P2, {200 if quick else 800} cells, adaptive BDF2 at "
+            "rtol = atol = 1e-8). "
             "rtol = atol = 1e-4 for the adaptive schemes; wall_s is the time stepping alone.", "",
             md_table(acc, ["degree", "cells", "scheme", "dofs", "steps", "error_E1", "wall_s"]),
             "", "## Hard cases", "",
