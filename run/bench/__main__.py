@@ -1,10 +1,11 @@
-"""python3 -m run.bench {accuracy,hard,profile,curved,tensor} [--quick] [--docs DIR] [--work DIR]
+"""python3 -m run.bench {accuracy,hard,profile,curved,tensor,compile} [--quick] [--docs DIR] [--work DIR]
 
 accuracy: error against wall time (docs/accuracy.{csv,png,md})
 hard:     the hard cases (docs/hard_cases.{csv,md})
 profile:  where the time goes (docs/performance.md)
 curved:   closed surfaces: accuracy against cost, hard cases, time per step (docs/curved.md)
 tensor:   scalar, 2-tensor and Q-tensor fields, the LdG-Helfrich sphere (docs/tensor.md)
+compile:  form compilation per scene family, first run and cached (docs/compile_debianN.md)
 --quick writes *_quick files (a small version, minutes instead of tens of minutes).
 """
 from __future__ import annotations
@@ -20,7 +21,7 @@ from run import cli
 def _main(ctx, argv):
     ours, petsc = split_petsc_args(argv, {"--docs", "--work"})
     ap = cli.ArgumentParser(prog="python3 -m run.bench", description=__doc__.split("\n\n")[0])
-    ap.add_argument("what", choices=["accuracy", "hard", "profile", "curved", "tensor"])
+    ap.add_argument("what", choices=["accuracy", "hard", "profile", "curved", "tensor", "compile"])
     ap.add_argument("--quick", action="store_true", help="small version")
     ap.add_argument("--docs", default="docs", help="where the results go (default docs/)")
     ap.add_argument("--work", default=None, help="run folders (default results/bench_<what>)")
@@ -46,6 +47,8 @@ def _main(ctx, argv):
         from run.bench import curved as mod
     elif a.what == "tensor":
         from run.bench import tensor as mod
+    elif a.what == "compile":
+        from run.bench import compile as mod
     else:
         from run.bench import profile as mod
     mod.main(a.quick, docs, work)
