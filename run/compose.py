@@ -221,7 +221,8 @@ def set_initial_state(problem, scene: dict):
             problem.project_normal()      # the field's tangent space comes from the surface
         director = bool(fld["director"]) and not fld["initial"]
         if director:
-            given, name = {"director": fld["director"], "order": fld["order"]}, "field.director"
+            given = {"director": fld["director"], "order": fld["order"]}
+            name = "field.director with field.order"
             exprs = list(fld["director"]) + [fld["order"]]
         else:
             given, name = fld["initial"], "field.initial"
