@@ -64,6 +64,8 @@ from typing import Callable, Optional
 import ufl
 
 from .registry import Registry
+from .transport import (convective_term, identity, injected_gauge_term,  # noqa: F401
+                        minus_transpose, skew, zero)
 
 
 @dataclass(frozen=True)
@@ -104,29 +106,13 @@ def _mm(a, b):
     return np.matmul(a, b)
 
 
-def _zero(G):
-    return None
-
-
-def _G(G):
-    return G
-
-
-def _mGT(G):
-    return -G.T
-
-
-def _A(G):
-    return 0.5 * (G - G.T)
-
-
 _ROWS = [
-    ("material", "eth_S", "material", _zero, _zero),
-    ("upper-upper", "eth^##", "upper-upper-convected", _G, _G),
-    ("lower-lower", "eth^bb", "lower-lower-convected", _mGT, _mGT),
-    ("upper-lower", "eth^#b", "upper-lower-convected", _G, _mGT),
-    ("lower-upper", "eth^b#", "lower-upper-convected", _mGT, _G),
-    ("jaumann", "eth_J", "Jaumann", _A, _A),
+    ("material", "eth_S", "material", zero, zero),
+    ("upper-upper", "eth^##", "upper-upper-convected", identity, identity),
+    ("lower-lower", "eth^bb", "lower-lower-convected", minus_transpose, minus_transpose),
+    ("upper-lower", "eth^#b", "upper-lower-convected", identity, minus_transpose),
+    ("lower-upper", "eth^b#", "lower-upper-convected", minus_transpose, identity),
+    ("jaumann", "eth_J", "Jaumann", skew, skew),
 ]
 
 #: Gauges of surface independence of tangential 2-tensors.
@@ -140,17 +126,6 @@ for _name, _sym, _label, _l, _r in _ROWS:
 
 #: The transports that keep symmetric trace-free tensors symmetric and trace-free.
 PRESERVE_Q = ("material", "jaumann")
-
-
-def injected_gauge_term(gauge: TensorTransport, geo, mu, q, W):
-    r"""<mu, Psi_1[W] q + q Psi_2^T[W]> per unit area, or None for the material gauge."""
-    t = gauge.apply(geo.G(W), q)
-    return None if t is None else ufl.inner(mu, t)
-
-
-def convective_term(time_derivative: TensorTransport, geo, q, V):
-    r"""Phi_1[V] q + q Phi_2^T[V], or None for the material time derivative."""
-    return time_derivative.apply(geo.G(V), q)
 
 
 def rate_mismatch(gauge: TensorTransport, time_derivative: TensorTransport, geo, q, V):

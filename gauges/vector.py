@@ -29,9 +29,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Optional
 
-import ufl
 
 from .registry import Registry
+from .transport import (convective_term, identity, injected_gauge_term,  # noqa: F401
+                        minus_transpose, skew, zero)
 
 
 @dataclass(frozen=True)
@@ -52,27 +53,11 @@ class VectorTransport:
         return None if M is None else M * q
 
 
-def _material(G):
-    return None
-
-
-def _upper(G):
-    return G
-
-
-def _lower(G):
-    return -G.T
-
-
-def _jaumann(G):
-    return 0.5 * (G - G.T)  # skew part; written so that numpy matrices work too
-
-
 _ROWS = [
-    ("material", "eth_S", "material", _material),
-    ("upper", "eth^#", "upper-convected", _upper),
-    ("lower", "eth^b", "lower-convected", _lower),
-    ("jaumann", "eth_J", "Jaumann", _jaumann),
+    ("material", "eth_S", "material", zero),
+    ("upper", "eth^#", "upper-convected", identity),
+    ("lower", "eth^b", "lower-convected", minus_transpose),
+    ("jaumann", "eth_J", "Jaumann", skew),
 ]
 
 #: Gauges of surface independence (Psi in eq:L2Grad_weak).
@@ -82,17 +67,6 @@ TIME_DERIVATIVES = Registry("vector time derivative")
 for _name, _sym, _label, _op in _ROWS:
     GAUGES.register(VectorTransport(_name, _sym, f"{_label} gauge", _op))
     TIME_DERIVATIVES.register(VectorTransport(_name, f"D_{_sym}", f"{_label} time derivative", _op))
-
-
-def injected_gauge_term(gauge: VectorTransport, geo, mu, q, W):
-    r"""<mu, Psi[X, W] q> per unit area (mu ~ dE/dq), or None for the material gauge."""
-    Psi_q = gauge.apply(geo.G(W), q)
-    return None if Psi_q is None else ufl.inner(mu, Psi_q)
-
-
-def convective_term(time_derivative: VectorTransport, geo, q, V):
-    r"""Phi[X, V] q (a UFL vector), or None for the material time derivative."""
-    return time_derivative.apply(geo.G(V), q)
 
 
 def rate_mismatch_operator(gauge: VectorTransport, time_derivative: VectorTransport, geo, V):

@@ -19,7 +19,8 @@ Running
                      --overwrite, PETSc options -gf_...), with the script's terms registered
     load_scene(path, overrides)  a validated scene
 Checks (run.verify)
-    taylor_rate, taylor_remainders, gauge_identity, short_run
+    taylor_rate, taylor_remainders, gauge_identity, short_run,
+    residual_jacobian_remainders (the residual against its compiled Jacobian)
 Registries
     KINDS (field kinds), FAMILIES (gauges and time derivatives by tensor order), SURFACES
 """
@@ -32,7 +33,8 @@ from forms.energies import (Energy, EnergyTerm, TERMS, make_term,  # noqa: F401
                             register_term)
 from forms.fields import KINDS                                    # noqa: F401
 from gauges import FAMILIES, pairs                                 # noqa: F401
-from .verify import gauge_identity, short_run, taylor_rate, taylor_remainders  # noqa: F401
+from .verify import (gauge_identity, residual_jacobian_remainders, short_run,  # noqa: F401
+                     taylor_rate, taylor_remainders)
 
 
 def load_scene(path, overrides=()):
@@ -57,5 +59,5 @@ def surfaces():
 
 
 __all__ = ["fields", "Energy", "EnergyTerm", "TERMS", "make_term", "register_term", "KINDS",
-           "FAMILIES", "pairs", "gauge_identity", "short_run", "taylor_rate",
+           "FAMILIES", "pairs", "gauge_identity", "residual_jacobian_remainders", "short_run", "taylor_rate",
            "taylor_remainders", "load_scene", "main", "surfaces"]

@@ -74,7 +74,8 @@ class GradientFlow(BlockAccess, Measurements):
 
         # the state at the last preconditioner assembly (solver.preconditioner =
         # geometry-frozen: forms.flow.preconditioner_rows)
-        self.y_frozen = fem.Function(self.W, name="y_frozen")
+        self.y_frozen = fem.Function(self.W, name="y_frozen") \
+            if model.preconditioner == "geometry-frozen" else None
         self.flow = flow_forms_mod.flow_forms(mesh, surface.chart, model, self.y, self.ydot, v,
                                               self.lam, quadrature_degree,
                                               y_frozen=self.y_frozen)

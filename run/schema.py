@@ -102,16 +102,21 @@ def _count(lo, hi):
     return check
 
 
-def _expr_list(v):
-    """A list of expressions; the number of components is checked with the surface kind."""
-    if not isinstance(v, list) or not 1 <= len(v) <= 3:
-        return "must be a list of expressions, one per Cartesian component"
+def _expressions(v):
+    """The first unparsable entry of a list of expressions, in words, or None."""
     for i, e in enumerate(v):
         try:
             Expression(e)
         except ExpressionError as err:
             return f"component {i + 1}: {err}"
     return None
+
+
+def _expr_list(v):
+    """A list of expressions; the number of components is checked with the surface kind."""
+    if not isinstance(v, list) or not 1 <= len(v) <= 3:
+        return "must be a list of expressions, one per Cartesian component"
+    return _expressions(v)
 
 
 def _field_initial(v):
@@ -125,12 +130,7 @@ def _field_initial(v):
         v = [e for r in v for e in r]
     if not isinstance(v, list) or not 1 <= len(v) <= 9:
         return "must be a list of expressions, one per Cartesian component"
-    for i, e in enumerate(v):
-        try:
-            Expression(e)
-        except ExpressionError as err:
-            return f"component {i + 1}: {err}"
-    return None
+    return _expressions(v)
 
 
 def _director(v):
@@ -138,12 +138,7 @@ def _director(v):
         return None
     if not isinstance(v, list) or len(v) not in (2, 3):
         return "must be a list of 2 (flat) or 3 (closed surface) expressions"
-    for i, e in enumerate(v):
-        try:
-            Expression(e)
-        except ExpressionError as err:
-            return f"component {i + 1}: {err}"
-    return None
+    return _expressions(v)
 
 
 def _expression(v):

@@ -275,3 +275,48 @@ def _with(sc, changes):
     for sec, kv in changes.items():
         out.setdefault(sec, {}).update(kv)
     return out
+
+
+# -- the residual against its Jacobian ------------------------------------------------------------
+def residual_jacobian_remainders(problem, hs, shift: float = 7.0, seed: int | None = None):
+    """|F(y + h d, ydot + shift h d) - F(y, ydot) - h J d| for the steps ``hs``, with J =
+    dF/dy + shift dF/dydot the compiled (exact) Jacobian TS assembles, at the problem's state
+    with a generic rate ydot (so the Phi terms are active) and a generic direction d (seeded by
+    ``seed``, default 1 + rank). O(h^2) iff J is the derivative of F; y and ydot are restored."""
+    from mpi4py import MPI
+    from petsc4py import PETSc
+    from dolfinx import fem
+    import dolfinx.fem.petsc as fem_petsc
+    from . import compat
+    p = problem
+    rng = np.random.default_rng(1 + MPI.COMM_WORLD.rank if seed is None else seed)
+    p.ydot.x.array[:] = 0.3 * rng.standard_normal(p.ydot.x.array.size)
+    p.ydot.x.scatter_forward()
+    d = fem.Function(p.W)
+    d.x.array[:] = rng.standard_normal(d.x.array.size)
+    d.x.scatter_forward()
+    p.shift.value = shift
+    F = fem_petsc.create_vector(p._F)
+
+    def residual():
+        with F.localForm() as f:
+            f.set(0.0)
+        fem_petsc.assemble_vector(F, p._F)
+        F.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        return F.copy()
+    J = fem_petsc.assemble_matrix(p._J)
+    J.assemble()
+    Jd = J.createVecLeft()
+    J.mult(compat.petsc_vec(d), Jd)
+    F0 = residual()
+    y0, yd0 = p.y.x.array.copy(), p.ydot.x.array.copy()
+    out = []
+    for h in hs:
+        p.y.x.array[:] = y0 + h * d.x.array
+        p.ydot.x.array[:] = yd0 + shift * h * d.x.array
+        r = residual()
+        r.axpy(-1.0, F0)
+        r.axpy(-h, Jd)
+        out.append(r.norm())
+    p.y.x.array[:], p.ydot.x.array[:] = y0, yd0
+    return out

@@ -11,13 +11,12 @@ import pytest
 import ufl
 from mpi4py import MPI
 from dolfinx import fem
-import dolfinx.fem.petsc as fem_petsc
-from petsc4py import PETSc
 
 from forms.energies import TERMS
 from forms.geometry import SurfaceGeometry
 from gauges.vector import GAUGES, TIME_DERIVATIVES
 from run import compat, surfaces
+from run.verify import residual_jacobian_remainders
 
 from conftest import make_scene, rates
 
@@ -97,36 +96,5 @@ def test_flow_residual_jacobian_taylor(gauge, td):
                     surface={"displacement": ["0.05*sin(2*pi*y)", "0.02*cos(2*pi*y)"]})
     p = build_problem(sc)
     set_initial_state(p, sc)
-    rng = np.random.default_rng(1 + MPI.COMM_WORLD.rank)
-    # a generic velocity (so the Phi terms are active) and a generic direction
-    p.ydot.x.array[:] = 0.3 * rng.standard_normal(p.ydot.x.array.size)
-    p.ydot.x.scatter_forward()
-    d = fem.Function(p.W)
-    d.x.array[:] = rng.standard_normal(d.x.array.size)
-    d.x.scatter_forward()
-    shift = 7.0
-    p.shift.value = shift
-    F = fem_petsc.create_vector(p._F)
-
-    def residual():
-        with F.localForm() as f:
-            f.set(0.0)
-        fem_petsc.assemble_vector(F, p._F)
-        F.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        return F.copy()
-
-    J = fem_petsc.assemble_matrix(p._J)
-    J.assemble()
-    Jd = J.createVecLeft()
-    J.mult(compat.petsc_vec(d), Jd)
-    F0 = residual()
-    y0, yd0 = p.y.x.array.copy(), p.ydot.x.array.copy()
-    second = []
-    for h in H:
-        p.y.x.array[:] = y0 + h * d.x.array
-        p.ydot.x.array[:] = yd0 + shift * h * d.x.array
-        r = residual()
-        r.axpy(-1.0, F0)
-        r.axpy(-h, Jd)
-        second.append(r.norm())
+    second = residual_jacobian_remainders(p, H)
     assert min(rates(second)) > 1.9, (second, rates(second))

@@ -10,9 +10,6 @@ import math
 import numpy as np
 import pytest
 from mpi4py import MPI
-from dolfinx import fem
-import dolfinx.fem.petsc as fem_petsc
-from petsc4py import PETSc
 
 from forms.energies import Energy, make_term
 from gauges import FAMILIES, pairs
@@ -225,33 +222,7 @@ def test_flow_residual_jacobian_taylor_tensor(gauge, td):
                                            "sin(pi/8*sin(pi*y)**2+0.3*sin(2*pi*x))"]})
     p = build_problem(sc)
     set_initial_state(p, sc)
-    r = np.random.default_rng(1)
-    p.ydot.x.array[:] = 0.3 * r.standard_normal(p.ydot.x.array.size)
-    p.ydot.x.scatter_forward()
-    d = fem.Function(p.W)
-    d.x.array[:] = r.standard_normal(d.x.array.size)
-    shift = 7.0
-    p.shift.value = shift
-    F = fem_petsc.create_vector(p._F)
-
-    def residual():
-        with F.localForm() as f:
-            f.set(0.0)
-        fem_petsc.assemble_vector(F, p._F)
-        F.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        return F.copy()
-    J = fem_petsc.assemble_matrix(p._J)
-    J.assemble()
-    Jd = J.createVecLeft()
-    J.mult(compat.petsc_vec(d), Jd)
-    F0 = residual()
-    y0, yd0 = p.y.x.array.copy(), p.ydot.x.array.copy()
-    rem = []
-    for h in (1e-3, 5e-4, 2.5e-4):
-        p.y.x.array[:] = y0 + h * d.x.array
-        p.ydot.x.array[:] = yd0 + shift * h * d.x.array
-        Fh = residual()
-        rem.append((Fh - F0 - h * Jd).norm())
+    rem = api.residual_jacobian_remainders(p, (1e-3, 5e-4, 2.5e-4))
     assert min(np.log2(np.array(rem[:-1]) / rem[1:])) > 1.9, rem
 
 
