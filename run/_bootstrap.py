@@ -20,7 +20,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def ensure_system_python(module: str | None = None, script: str | None = None):
     """Re-execute ``-m module`` (or the script file) with the system Python when this one
-    cannot import dolfinx."""
+    cannot import dolfinx. (Every entry point calls this first, before mpi4py is imported.)"""
+    singleton_mpi_defaults()
     if importlib.util.find_spec("dolfinx") is not None:
         return
     target = ["-m", module] if script is None else [os.path.abspath(script)]
@@ -69,7 +70,21 @@ def _looks_like_option(a: str) -> bool:
         return True
 
 
+#: set by a launcher (mpirun/mpiexec, srun, PMIx/PMI): the process is not a singleton
+LAUNCHER_ENV = ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK", "PMI_SIZE", "MPI_LOCALNRANKS")
+
+
+def singleton_mpi_defaults():
+    """A process started without mpirun is one rank on one node: Open MPI's UCX messaging
+    layer (for InfiniBand networks) has nothing to do there, but probing it is half of
+    MPI_Init (0.37 s -> 0.17 s with the ob1 layer, measured on Debian 12's Open MPI 4.1).
+    Only a default: a user's OMPI_MCA_pml wins, and runs under a launcher are left alone."""
+    if not any(k in os.environ for k in LAUNCHER_ENV):
+        os.environ.setdefault("OMPI_MCA_pml", "ob1")
+
+
 def init_petsc(prog: str, petsc_args: list[str]):
+    singleton_mpi_defaults()
     import petsc4py
     if not any(a.lstrip("-") == "options_left" for a in petsc_args):
         # gaugeflow reports unused options itself, in one line (run.petsc_options); PETSc

@@ -138,7 +138,8 @@ class Run:
         tm = sc["time"]
         self.stepper = TimeStepper(p, SCHEMES[tm["scheme"]], tm["dt"], tm["adaptive"],
                                    tm["rtol"], tm["atol"], tm["dt_min"], tm["dt_max"],
-                                   matrix_free=matrix_free(sc))
+                                   matrix_free=matrix_free(sc),
+                                   error_control=tm["error_control"])
         self.state_checks = checks.state_checks(self)
         self.energy_checks = checks.energy_checks(self)
         self.diagnosis = checks.Diagnosis(self)

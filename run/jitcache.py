@@ -23,6 +23,7 @@ import os
 from pathlib import Path
 
 READY = ".c.cached"
+_CLEAN: dict = {}     # cache -> its mtime when this process last left it without stale entries
 
 
 def cache_dir() -> Path:
@@ -46,15 +47,18 @@ def jit_options() -> dict:
 
 
 def stale_entries(directory: Path) -> list[Path]:
-    """Files of modules whose compilation never finished (``X.c`` without ``X.c.cached``)."""
-    if not directory.is_dir():
+    """Files of modules whose compilation never finished (``X.c`` without ``X.c.cached``).
+    One directory listing (a cache holds thousands of files: globbing it per compiled form
+    cost 0.46 s of a 1.5 s run with 9000 files)."""
+    try:
+        names = {e.name for e in os.scandir(directory) if e.is_file()}
+    except OSError:
         return []
-    out = []
-    for c in directory.glob("*.c"):
-        module = c.name[:-2]
-        if not (directory / (module + READY)).exists():
-            out += [f for f in directory.glob(module + ".*") if f.is_file()]
-    return out
+    stale = {n[:-2] for n in names if n.endswith(".c") and n + ".cached" not in names}
+    if not stale:
+        return []
+    return [directory / n for n in sorted(names)
+            if any(n.startswith(m + ".") for m in stale)]
 
 
 @contextlib.contextmanager
@@ -73,12 +77,22 @@ def compiling(comm=None):
                          "GAUGEFLOW_JIT_CACHE to a writable folder") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
-        for f in stale_entries(d):
-            try:
-                f.unlink()
-            except OSError:
-                pass
-        yield
+        # Only lock holders create entries, and each creation changes the directory's mtime:
+        # if it is what it was when this process last left the cache in order, nobody has
+        # compiled since and there is nothing stale (a listing of thousands of files costs
+        # ~8 ms, and a run compiles 10-20 forms)
+        if _CLEAN.get(d) != d.stat().st_mtime_ns:
+            for f in stale_entries(d):
+                try:
+                    f.unlink()
+                except OSError:
+                    pass
+        try:
+            yield
+        except BaseException:
+            _CLEAN.pop(d, None)     # (our own compilation may have been interrupted)
+            raise
+        _CLEAN[d] = d.stat().st_mtime_ns
     finally:
         try:
             fcntl.flock(fd, fcntl.LOCK_UN)

@@ -283,6 +283,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "scheme": Key(str, "euler", "time scheme", _one_of(list(SCHEMES))),
         "energy_control": Key(bool, True, "consistent pairs: undo and halve a step that "
                               "raises the energy"),
+        "error_control": Key(str, "all", "blocks the local error estimate measures: \"all\" "
+                             "(u, q and the algebraic mu: the stricter control) or "
+                             "\"differential\" (u and q only; for tolerances below ~1e-9, "
+                             "where Newton's error in mu would hold the step down)",
+                             _one_of(["all", "differential"])),
         "rtol": Key(NUM, 1e-3, "relative local error tolerance of the adaptivity", _positive),
         "atol": Key(NUM, 1e-3, "absolute local error tolerance of the adaptivity", _positive),
     },

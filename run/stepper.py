@@ -49,7 +49,8 @@ class TimeStepper:
     """PETSc TS on the residual and Jacobian of a GradientFlow."""
 
     def __init__(self, problem, scheme, dt: float, adaptive: bool, rtol: float, atol: float,
-                 dt_min: float, dt_max: float, matrix_free: bool = False):
+                 dt_min: float, dt_max: float, matrix_free: bool = False,
+                 error_control: str = "all"):
         self.p = p = problem
         # GMRES on finite differences of the residual, preconditioned by the reused LU of an
         # assembled Jacobian: on closed surfaces a Jacobian costs ~250 residuals (0.5 s
@@ -141,8 +142,8 @@ class TimeStepper:
         ts.setTimeStep(dt)
         ts.setMaxTime(1e300)
         ts.setMaxSteps(10**9)
-        ts.setTolerances(rtol=rtol, atol=atol)
         self.x = compat.petsc_vec(p.y).copy()
+        self._set_tolerances(ts, rtol, atol, error_control)
         ts.setSolution(self.x)
         try:
             ts.setFromOptions()
@@ -159,6 +160,35 @@ class TimeStepper:
         finally:
             petsc_options.clear(names)
         self.ts = ts
+
+    def _set_tolerances(self, ts, rtol: float, atol: float, error_control: str):
+        """time.error_control: which blocks the local error estimate measures.
+
+        "all" (default): every block. mu ~ dE/dq is algebraic (index 1) and fixed by the
+        state, so its error is the state's error in a stronger norm; measuring it makes the
+        step control stricter (the paper scene at tolerance 1e-3: 85 steps, against 45 steps
+        and an energy law off by 6 % without it).
+        "differential": u and q only (IDA's suppressalg). For very tight tolerances: Newton's
+        error in mu (~ M^-1 F, the residual over the mass matrix) does not shrink with the
+        step, and measured on mu it held the estimate above the tolerance at any step and
+        drove the step to dt_min (1D P2, 200-400 cells, rtol = atol = 1e-10, BDF4/5, at
+        t ~ 0.04). A tolerance of 1e300 removes a component from PETSc's weighted norm."""
+        differential = [n for n in ("u", "q") if n in self.p.names]
+        algebraic = [n for n in self.p.names if n not in differential]
+        if error_control == "all" or not algebraic or not differential:
+            ts.setTolerances(rtol=rtol, atol=atol)
+            return
+        n_owned = self.x.getLocalSize()
+        va, vr = self.x.duplicate(), self.x.duplicate()
+        a, r = va.getArray(), vr.getArray()
+        a[:], r[:] = 1e300, 0.0
+        for name in differential:
+            idx = self.p.maps[name]
+            idx = idx[idx < n_owned]
+            a[idx], r[idx] = atol, rtol
+        del a, r
+        self._tolerance_vecs = (vr, va)
+        ts.setTolerances(rtol=vr, atol=va)
 
     def unused_options(self) -> list[str]:
         """The user's options under our prefix (command line and [petsc] table) that no

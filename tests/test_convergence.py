@@ -4,7 +4,8 @@ orders in h and in tau from log-ratios, against references computed here.
 h: same prescribed step schedule for runs and reference, so the differences are spatial
 errors; energy errors O(h^{2p}); the displacement (the time integral of a velocity that is the
 L2 Riesz representative of a first-derivative force) and the field in material coordinates
-O(h^2) for P1 and P2. tau: one mesh, all steps scaled by c; implicit Euler 1, BDF2 2.
+O(h^2) for P1 and P2. tau: one mesh, all steps scaled by c; every registered scheme its
+order (implicit Euler 1, BDF-k k).
 """
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 
 from run.bench.accuracy import Case, Config, reference, scaled, schedule_overrides
+from run.schemes import SCHEMES
 
 from conftest import rates
 
@@ -39,13 +41,39 @@ def test_orders_in_h(degree, E_order, levels, spatial_ref, tmp_path):
     assert errs[-1]["q(0.05)"] < (1e-3 if degree == 1 else 1e-5)
 
 
-@pytest.mark.parametrize("scheme,order", [("euler", 1.0), ("bdf2", 2.0)])
-def test_orders_in_tau(scheme, order, tmp_path):
-    base = (4e-4, 1.2, 0.2)
-    ref = reference(CFG, tmp_path, schedule_overrides(*scaled(base, 1 / 64), "bdf2"), 40,
-                    "tref", lambda *a: None)
-    errs = [Case(CFG, "1D", 2, 40, schedule_overrides(*scaled(base, c), scheme),
-                 tmp_path / f"{c}", ref=ref).errors(ref) for c in (0.5, 0.25, 0.125)]
-    for k in ("E(0.05)", "q(0.05)"):
+def tau_schedule(c: float, scheme: str):
+    """Steps scaled by c everywhere: geometric growth g^c from a tiny first step gives
+    dt(t) ~ c t ln(g), up to dt_max c. The first step is not scaled: BDF-k starts at order 1
+    and ramps up, and a start scaled with c would add an O(c^2) error that hides orders above
+    2 (BDF5 then shows 2.5)."""
+    dt0, g, dmax = TAU_BASE
+    return schedule_overrides(dt0, g ** c, dmax * c, scheme)
+
+
+TAU_BASE = (1e-7, 1.2, 0.2)
+
+
+@pytest.fixture(scope="module")
+def temporal_ref(tmp_path_factory):
+    """BDF5 with c = 1/32: its error is (1/32)^5 of the c = 1 run's."""
+    return reference(CFG, tmp_path_factory.mktemp("tref"), tau_schedule(1 / 32, "bdf5"), 40,
+                     "tref", lambda *a: None)
+
+
+@pytest.mark.parametrize("scheme", list(SCHEMES), ids=list(SCHEMES))
+def test_orders_in_tau(scheme, temporal_ref, tmp_path):
+    """Every registered scheme shows its order in tau, from the log-ratios at c = 1/2, 1/4,
+    1/8: the field q and the displacement u at t = 0.05, and the energy as the larger of its
+    errors at t = 0.016 and 0.05 (an energy error can change sign with c at one time:
+    BDF2's at t = 0.05 does). Asserted: every ratio above order - 0.4 and the last (most
+    asymptotic) above order - 0.2. Observed: Euler 0.90-1.00, BDF2 1.73-1.99, BDF3
+    2.85-3.30, BDF4 3.93-4.13, BDF5 4.85-5.01."""
+    order = SCHEMES[scheme].order
+    errs = [Case(CFG, "1D", 2, 40, tau_schedule(c, scheme), tmp_path / f"{c}",
+                 ref=temporal_ref).errors(temporal_ref) for c in (0.5, 0.25, 0.125)]
+    for e in errs:
+        e["E"] = max(e["E(0.016)"], e["E(0.05)"])
+    for k in ("E", "q(0.05)", "u(0.05)"):
         v = [e[k] for e in errs]
-        assert min(rates(v)) > order - 0.3, (k, v, rates(v))
+        r = rates(v)
+        assert min(r) > order - 0.4 and r[-1] > order - 0.2, (k, v, r)
