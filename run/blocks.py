@@ -91,9 +91,14 @@ class BlockAccess:
     def _make_mass_ksp(self):
         ksp = PETSc.KSP().create(self.comm)
         ksp.setOptionsPrefix(self.prefix + "mass_")
-        mass_opts = {"ksp_type": "preonly", "pc_type": "lu"}
-        if petsc_options_mod.lu_solver_type():
-            mass_opts["pc_factor_mat_solver_type"] = petsc_options_mod.lu_solver_type()
+        # Conjugate gradients with Jacobi: a mass matrix scaled by its diagonal has a condition
+        # number bounded independently of h and of the cells' sizes and shapes (Wathen 1987),
+        # so CG converges in a mesh-independent number of iterations; an LU of the (moving,
+        # re-assembled) mass matrix in every measurement cost 2.2 s per step at 200 x 200
+        # cells (docs/performance.md). -gf_mass_ksp_type preonly -gf_mass_pc_type lu restores
+        # the direct solve.
+        mass_opts = {"ksp_type": "cg", "pc_type": "jacobi", "ksp_rtol": 1e-13,
+                     "ksp_atol": 1e-300, "ksp_max_it": 2000}
         names = petsc_options_mod.set_defaults(self.prefix + "mass_", mass_opts)
         try:
             ksp.setFromOptions()
@@ -122,6 +127,13 @@ class BlockAccess:
         ksp.setOperators(mat)
         x = compat.petsc_vec(out)
         ksp.solve(bvec, x)
+        if ksp.getConvergedReason() < 0 and ksp.getType() != "preonly":
+            # (a degenerate mesh: take the direct solve for this and every later one)
+            ksp.setType("preonly")
+            ksp.getPC().setType("lu")
+            if petsc_options_mod.lu_solver_type():
+                ksp.getPC().setFactorSolverType(petsc_options_mod.lu_solver_type())
+            ksp.solve(bvec, x)
         out.x.scatter_forward()
 
     def _project_block(self, name: str, rhs: str):

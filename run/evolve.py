@@ -21,6 +21,7 @@ from . import checks, outdir, signals, writers
 from .compose import build_problem, matrix_free, set_initial_state
 from .errors import InputError, RunStopped
 from .output import EnergyLog
+from .linear import LINEAR, linear_solver
 from .schemes import SCHEMES
 from .stepper import TimeStepper
 from .watchdog import Watchdog
@@ -136,10 +137,13 @@ class Run:
                    + list(p.geometry_measures()))
         self.log = EnergyLog(self.folder, columns)
         tm = sc["time"]
+        linear = LINEAR[linear_solver(sc)]
+        if linear.reuse is not None and sc["solver"]["reuse_preconditioner"] == 0:
+            p.reuse = linear.reuse
         self.stepper = TimeStepper(p, SCHEMES[tm["scheme"]], tm["dt"], tm["adaptive"],
                                    tm["rtol"], tm["atol"], tm["dt_min"], tm["dt_max"],
                                    matrix_free=matrix_free(sc),
-                                   error_control=tm["error_control"])
+                                   error_control=tm["error_control"], linear=linear)
         self.state_checks = checks.state_checks(self)
         self.energy_checks = checks.energy_checks(self)
         self.diagnosis = checks.Diagnosis(self)

@@ -300,6 +300,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                     "Newton iterations (and after failures or large step "
                                     "changes); 1: plain LU every iteration; 0: automatic (1 "
                                     "in 1D, 5 in 2D)", _count(0, 1000)),
+        "linear": Key(str, "auto", "the linear solver of the Newton steps (run/linear.py): "
+                      "\"lu\" (GMRES + reused MUMPS LU; plain LU in 1D) or \"fieldsplit-amg\" "
+                      "(GMRES + Schur fieldsplit of the algebraic and differential blocks with "
+                      "algebraic multigrid: O(N) per iteration, for small to moderate steps); "
+                      "auto: lu", _one_of(["auto", "lu", "fieldsplit-amg"])),
         "preconditioner": Key(str, "auto", "what the reused preconditioner is built from: "
                               "\"exact\" (the Jacobian) or \"geometry-frozen\" (the Jacobian with "
                               "the field energy's dependence on the surface frozen: far smaller "

@@ -50,7 +50,7 @@ class TimeStepper:
 
     def __init__(self, problem, scheme, dt: float, adaptive: bool, rtol: float, atol: float,
                  dt_min: float, dt_max: float, matrix_free: bool = False,
-                 error_control: str = "all"):
+                 error_control: str = "all", linear=None):
         self.p = p = problem
         # GMRES on finite differences of the residual, preconditioned by the reused LU of an
         # assembled Jacobian: on closed surfaces a Jacobian costs ~250 residuals (0.5 s
@@ -80,6 +80,11 @@ class TimeStepper:
             self.rank_one.vecs = [fem_petsc.create_vector(f) for f in self._dQ]
         if self.reuse == 1 and self.rank_one is None:
             defaults["ksp_type"] = "preonly"
+        # solver.linear (run.linear): the preset's options over these defaults
+        preset = linear.options(p) if linear is not None else {}
+        defaults.update(preset)
+        self._preset = preset
+        self.index_sets = None     # (set by linear.configure)
         if p.constraints:
             # a stiff penalty dominates the residual norm: the first Newton step raises it on
             # its way to the solution, and backtracking on that norm crawls (16 damped
@@ -88,7 +93,7 @@ class TimeStepper:
             defaults["snes_linesearch_type"] = "basic"
         persistent = {}
         chosen_pc = petsc_options.command_line_options().get(
-            self.prefix + "pc_type", p.petsc_options.get("pc_type", "lu"))
+            self.prefix + "pc_type", p.petsc_options.get("pc_type", preset.get("pc_type", "lu")))
         if solver and chosen_pc in ("lu", "cholesky"):
             defaults["pc_factor_mat_solver_type"] = solver
             if solver == "mumps":
@@ -108,6 +113,10 @@ class TimeStepper:
             # judge by the residual only (the vesicle of mesh_file.toml accepted a step whose
             # energy was 5e-6 too low by the step-norm test, and no later step could follow)
             defaults["snes_stol"] = 1e-15
+        # the sub-solvers of a fieldsplit preconditioner read their options when it is first
+        # set up, at the first linear solve: those stay in the database for the run
+        for k in [k for k in defaults if k.startswith("fieldsplit_")]:
+            persistent[k] = defaults.pop(k)
         defaults.update(scheme.options)
         defaults["ts_adapt_type"] = "basic" if adaptive else "none"
         defaults["ts_adapt_dt_min"] = dt_min
@@ -147,6 +156,8 @@ class TimeStepper:
         ts.setSolution(self.x)
         try:
             ts.setFromOptions()
+            if linear is not None and linear.configure is not None:
+                linear.configure(self, ts.getSNES().getKSP().getPC())
             ts.setUp()
         except PETSc.Error as e:
             self.release_options()

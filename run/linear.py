@@ -1,0 +1,139 @@
+r"""Linear solvers of the Newton steps by name (``solver.linear``), as PETSc options under
+the solver's prefix. Any option can still be overridden from the command line
+(``-gf_fieldsplit_1_pc_type gamg``) or the scene's ``[petsc]`` table.
+
+"lu": GMRES on the Jacobian preconditioned by a MUMPS LU that is refreshed every few Newton
+iterations (solver.reuse_preconditioner), or plain LU. Robust at every step size; its cost
+grows like N^1.3-1.6 (docs/performance.md).
+
+"fieldsplit-amg": a block preconditioner from the structure of the DAE. The state is
+y = (u, q | mu, aux): the differential blocks u, q (they carry a time derivative) and the
+algebraic ones, mu ~ dE/dq and the curvature unknowns, whose rows are mass matrices,
+
+    J = [ A  B ]   A = shift M + lambda d2E (u, q rows),   B = <mu, .> couplings,
+        [ C  D ]   D = M (mu rows: <mu, s>),  C = -d2E/dq (u, q) (the mu rows' derivative).
+
+PCFIELDSPLIT with a Schur complement on the algebraic blocks (split by index sets, so any
+partition works): D^-1 is applied with Jacobi, and the Schur complement S = A - B D^-1 C (the
+Jacobian of the primal flow, mu eliminated) is approximated by A - B diag(D)^-1 C (PETSc's
+"selfp") and preconditioned by one V-cycle of algebraic multigrid (BoomerAMG from hypre, which
+both Debian PETSc builds have, else GAMG). Each application costs O(N).
+
+Measured (flat twist, material gauge, P1): at the paper's first steps (dt = 1e-4) 15-16
+GMRES iterations per Newton step at 100 x 100 cells and 1.7 s per step against 10.2 s for
+LU. At large steps from the initial state (dt = 0.1) it needs 40-110 iterations and fails
+some Newton solves (PETSc then shortens the step), and is slower than LU. Tried and not
+enough (docs/performance.md): the lumped inverse of D (ainv lump); the exact Schur matrix,
+assembled as the Jacobian of the primal rows (with LU on it and Jacobi for D, 2 iterations:
+the splitting is exact), but preconditioned by one V-cycle of GAMG or BoomerAMG it needs
+13-200 iterations at dt = 0.1 -- the coupled (u, q) block with the shape Hessian is not a
+matrix one AMG cycle approximates. So it is opt-in, for runs with small steps; "lu" stays the
+default.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from gauges.registry import Registry
+
+
+@dataclass(frozen=True)
+class LinearSolver:
+    name: str
+    description: str
+    options: Callable       # problem -> dict of PETSc options (under the prefix)
+    reuse: int | None       # Newton iterations between preconditioner builds (None: keep)
+    configure: Callable = None   # (stepper, pc) -> None, after the options are read
+
+
+def _lu(problem) -> dict:
+    return {}
+
+
+def amg_type() -> str:
+    from petsc4py import PETSc
+    return "hypre" if PETSc.Sys.hasExternalPackage("hypre") else "gamg"
+
+
+def split_fields(problem) -> tuple[list[int], list[int]]:
+    """Component indices (within a node's block of bs entries) of the algebraic and of the
+    differential blocks."""
+    offsets = problem.flow.blocks.offsets
+    alg, diff = [], []
+    for name in problem.names:
+        comps = list(range(offsets[name], offsets[name] + problem.sizes[name]))
+        (diff if name in ("u", "q") else alg).extend(comps)
+    return alg, diff
+
+
+def _fieldsplit(problem) -> dict:
+    alg, diff = split_fields(problem)
+    if not alg or not diff:
+        # (one kind of block only: no Schur complement, AMG on the whole Jacobian)
+        return {"ksp_type": "gmres", "pc_type": amg_type()}
+    return {
+        "ksp_type": "gmres",
+        "ksp_gmres_restart": 100,
+        "pc_type": "fieldsplit",
+        "pc_fieldsplit_type": "schur",
+        "pc_fieldsplit_schur_fact_type": "full",
+        "pc_fieldsplit_schur_precondition": "selfp",
+        "fieldsplit_0_ksp_type": "preonly",
+        "fieldsplit_0_pc_type": "jacobi",
+        "fieldsplit_1_ksp_type": "preonly",
+        "fieldsplit_1_pc_type": amg_type(),
+    }
+
+
+def block_index_sets(problem):
+    """(IS of the algebraic entries, IS of the differential entries): global indices of the
+    owned entries of y, of mu and the auxiliary blocks against those of u and q."""
+    import numpy as np
+    from petsc4py import PETSc
+    from . import compat
+    x = compat.petsc_vec(problem.y)
+    start, end = x.getOwnershipRange()
+    alg, diff = [], []
+    for name in problem.names:
+        idx = problem.maps[name]
+        (diff if name in ("u", "q") else alg).append(idx[idx < end - start])
+    make = lambda parts: PETSc.IS().createGeneral(  # noqa: E731
+        np.sort(np.concatenate(parts)).astype(PETSc.IntType) + start, comm=problem.comm)
+    return (make(alg) if alg else None), (make(diff) if diff else None)
+
+
+def _configure_fieldsplit(stepper, pc):
+    """The splits by index set, algebraic first (its block D is the one inverted); by index
+    set rather than by components of a block size, so that it holds on any partition."""
+    if pc.getType() != "fieldsplit":
+        return          # (overridden from the command line)
+    is_alg, is_diff = block_index_sets(stepper.p)
+    if is_alg is not None and is_diff is not None:
+        pc.setFieldSplitIS(("0", is_alg), ("1", is_diff))
+        stepper.index_sets = (is_alg, is_diff)
+
+
+LINEAR = Registry("linear solver")
+LINEAR.register(LinearSolver(
+    "lu", "GMRES + reused MUMPS LU (plain LU in 1D): robust at every step", _lu, None))
+LINEAR.register(LinearSolver(
+    "fieldsplit-amg", "GMRES + Schur fieldsplit (algebraic | differential blocks), "
+    "AMG on the Schur complement: O(N) per iteration, for small steps",
+    _fieldsplit, 1, _configure_fieldsplit))
+
+
+def linear_solver(scene) -> str:
+    """solver.linear: "auto" is "lu" (the fieldsplit preconditioner loses at the large
+    steps of adaptive runs: see the module docstring). "fieldsplit-amg" is for the flat
+    rectangle: on closed surfaces the algebraic block also holds the normal and curvature
+    unknowns, whose rows are not mass matrices, and Jacobi/selfp do not approximate it (the
+    FO-Helfrich sphere failed every Newton solve down to dt = 1e-11)."""
+    from .errors import InputError
+    name = scene["solver"]["linear"]
+    if name == "fieldsplit-amg" and scene["surface"]["kind"] != "periodic-rectangle":
+        raise InputError(
+            f"solver.linear = \"fieldsplit-amg\" is for the flat periodic rectangle, not for "
+            f"surface.kind = \"{scene['surface']['kind']}\": its Schur approximation does not "
+            "hold for the curvature blocks of a closed surface; use solver.linear = \"lu\"")
+    return "lu" if name == "auto" else name

@@ -1,0 +1,100 @@
+"""Every linear solver of the registry (run.linear.LINEAR, solver.linear) gives the solution of
+plain LU to the solver tolerance on the flat 2D twist (u, q | mu), with small and large
+steps, serially and on 2 ranks (the whole module is in the mpi subset); the fieldsplit
+preconditioner is refused on a closed surface (its algebraic block also holds the curvature
+unknowns, u, q | mu, nh, H) with one line."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from run import scene as scene_mod
+from run.errors import InputError
+from run.evolve import Run
+from run.linear import LINEAR, split_fields
+
+from conftest import make_scene
+
+pytestmark = pytest.mark.mpi
+
+QUIET = {"times": [], "vtk": False, "plots": False, "progress": 1e9}
+
+CASES = {
+    # flat 2D: small steps (mass-dominated), then steps of 0.05 (the stiffness dominates)
+    "flat-small-steps": dict(surface={"cells": [8, 8], "symmetry": "none"},
+                             time={"t_end": 5e-4, "dt": 1e-4, "adaptive": False}),
+    "flat-large-steps": dict(surface={"cells": [8, 8], "symmetry": "none"},
+                             time={"t_end": 0.15, "dt": 0.05, "adaptive": False}),
+    # a closed surface with curvature blocks and the area penalty: FO-Helfrich on the sphere
+    "sphere-helfrich": dict(surface={"kind": "sphere", "refinement": 1},
+                            field={"initial": ["1", "0", "0.8*x"]},
+                            energy={"K": 0.1, "omega": 1.0, "kappa": 0.1},
+                            flow={"gauge": "jaumann"}, constraints={"area": True},
+                            time={"t_end": 3e-3, "dt": 1e-3, "adaptive": False},
+                            solver={"jacobian": "assembled"}),
+}
+
+
+def scene(sections: dict) -> dict:
+    if sections["surface"].get("kind", "periodic-rectangle") == "periodic-rectangle":
+        return make_scene(output=dict(QUIET), **sections)
+    return scene_mod.validate(dict(sections, output=dict(QUIET)))
+
+
+def final_state(case: str, linear: str, tmp):
+    sections = {k: dict(v) for k, v in CASES[case].items()}
+    sections.setdefault("solver", {})["linear"] = linear
+    if linear == "lu":
+        sections["solver"]["reuse_preconditioner"] = 1     # plain LU: the reference
+    sc = scene(sections)
+    r = Run(sc, tmp / linear, MPI.COMM_WORLD, echo=lambda *a, **k: None, overwrite=True)
+    r.execute()
+    assert r.status == "completed", (case, linear, r.status)
+    # nodal values sorted by node position: two meshes built one after the other may be
+    # partitioned differently on 2 ranks, so the state vectors are not comparable entry-wise
+    p = r.problem
+    n_owned = p.Vc.dofmap.index_map.size_local
+    X = p.Vc.tabulate_dof_coordinates()[:n_owned]
+    Y = p.y.x.array.reshape(-1, p.bs)[:n_owned]
+    X = np.concatenate(MPI.COMM_WORLD.allgather(X))
+    Y = np.concatenate(MPI.COMM_WORLD.allgather(Y))
+    order = np.lexsort(np.round(X, 10).T[::-1])
+    pc = r.stepper.ts.getSNES().getKSP().getPC().getType()
+    return Y[order], dict(r.stepper.counters(), pc=pc)
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if c.startswith("flat")])
+@pytest.mark.parametrize("linear", [n for n in LINEAR if n != "lu"])
+def test_linear_solver_matches_lu(linear, case, shared_tmp):
+    ref, _ = final_state(case, "lu", shared_tmp / case)
+    y, counters = final_state(case, linear, shared_tmp / case)
+    scale = np.abs(ref).max()
+    diff = np.abs(ref - y).max()
+    # Newton stops at |F| <= 1e-9 |F0| (snes_rtol), GMRES at 1e-8 of its residual
+    assert diff <= 1e-7 * scale, (linear, case, diff, scale)
+    assert counters["linear_iterations"] > counters["newton_iterations"]   # (GMRES ran)
+    expected = LINEAR[linear].options(_problem(case)).get("pc_type")
+    assert counters["pc"] == expected, (counters["pc"], expected)
+
+
+def test_fieldsplit_is_refused_on_closed_surfaces(shared_tmp):
+    with pytest.raises(InputError, match="fieldsplit-amg.*flat periodic rectangle.*lu"):
+        final_state("sphere-helfrich", "fieldsplit-amg", shared_tmp)
+
+
+def _problem(case):
+    from run.compose import build_problem
+    return build_problem(scene({k: dict(v) for k, v in CASES[case].items()}))
+
+
+def test_fieldsplit_separates_algebraic_blocks():
+    """mu and the curvature unknowns are the Schur block; u and q the differential ones."""
+    p = _problem("sphere-helfrich")
+    alg, diff = split_fields(p)
+    off = p.flow.blocks.offsets
+    assert sorted(alg + diff) == list(range(p.bs))
+    for name in p.names:
+        comps = set(range(off[name], off[name] + p.sizes[name]))
+        assert comps <= set(diff if name in ("u", "q") else alg), name
+    assert {"u", "q", "mu"} <= set(p.names) and len(p.names) > 3
