@@ -150,6 +150,8 @@ def validate(data: dict, base: Path | None = None) -> dict:
     _surface_checks(out, given, base)
     _cross_checks(out)
     _limits(out)
+    from .linear import linear_solver
+    linear_solver(out)     # (solver.linear against the surface, before anything is built)
     return out
 
 

@@ -1,6 +1,7 @@
-"""python3 -m run.bench {accuracy,hard,profile,curved,tensor,compile} [--quick] [--docs DIR] [--work DIR]
+"""python3 -m run.bench {accuracy,schemes,hard,profile,curved,tensor,compile} [--quick] [--docs DIR] [--work DIR]
 
 accuracy: error against wall time (docs/accuracy.{csv,png,md})
+schemes:  time schemes' work-precision on the paper's 1D scene, start-up (docs/schemes.{json,png,md})
 hard:     the hard cases (docs/hard_cases.{csv,md})
 profile:  where the time goes (docs/performance.md)
 curved:   closed surfaces: accuracy against cost, hard cases, time per step (docs/curved.md)
@@ -21,7 +22,7 @@ from run import cli
 def _main(ctx, argv):
     ours, petsc = split_petsc_args(argv, {"--docs", "--work"})
     ap = cli.ArgumentParser(prog="python3 -m run.bench", description=__doc__.split("\n\n")[0])
-    ap.add_argument("what", choices=["accuracy", "hard", "profile", "curved", "tensor", "compile"])
+    ap.add_argument("what", choices=["accuracy", "schemes", "hard", "profile", "curved", "tensor", "compile"])
     ap.add_argument("--quick", action="store_true", help="small version")
     ap.add_argument("--docs", default="docs", help="where the results go (default docs/)")
     ap.add_argument("--work", default=None, help="run folders (default results/bench_<what>)")
@@ -41,6 +42,8 @@ def _main(ctx, argv):
     t0 = time.perf_counter()
     if a.what == "accuracy":
         from run.bench import accuracy as mod
+    elif a.what == "schemes":
+        from run.bench import schemes as mod
     elif a.what == "hard":
         from run.bench import hard as mod
     elif a.what == "curved":

@@ -27,6 +27,7 @@ from .common import machine
 SOLVERS = {
     "direct (LU every Newton iteration)": (["solver.reuse_preconditioner=1"], []),
     "default (GMRES + LU reused 5x)": ([], []),
+    "fieldsplit-amg (Schur fieldsplit, AMG)": (["solver.linear=fieldsplit-amg"], []),
     "iterative (GMRES + ILU(0))": (["solver.reuse_preconditioner=1"],
                                    ["-gf_ksp_type", "gmres", "-gf_pc_type", "bjacobi",
                                     "-gf_sub_pc_type", "ilu", "-gf_ksp_rtol", "1e-10",
