@@ -117,16 +117,26 @@ def main(quick: bool, docs: Path, work: Path):
                     r = one(work, ny=ny, scheme=sch, tol=tol, dt_max=cap)
                     r.update(role="grid", **errors(r, refs["material"]))
                     rows.append(r)
-    # the cheapest setting that meets the targets, run for every consistent pair
-    ok = [r for r in rows if r["role"] == "grid" and r["status"] == "completed" and meets(r)]
-    best = min(ok, key=lambda r: r["stepping_s"]) if ok else None
-    per_model = []
-    if best is not None:
-        cfg = {k: best[k] for k in ("ny", "scheme", "tol", "dt_max")}
+    # the cheapest setting that meets the targets for every consistent pair: candidates in
+    # the order of their cost on the material pair, each run for the other pairs in turn
+    ok = sorted((r for r in rows if r["role"] == "grid" and r["status"] == "completed"
+                 and meets(r)), key=lambda r: r["stepping_s"])
+    best, per_model = None, []
+    for cand in ok[:8]:
+        cfg = {k: cand[k] for k in ("ny", "scheme", "tol", "dt_max")}
+        trial = []
         for g in gauges:
             r = one(work, gauge=g, **cfg)
             r.update(role="per-model", **errors(r, refs[g]))
-            per_model.append(r)
+            trial.append(r)
+            if not meets(r):
+                break
+        else:
+            best, per_model = cand, trial
+            break
+        per_model += [dict(r, role="per-model (rejected candidate)") for r in trial]
+    if best is not None:
+        for g in gauges:
             b = one(work, gauge=g, **BASELINE)
             b.update(role="per-model baseline", **errors(b, refs[g]))
             per_model.append(b)
@@ -185,6 +195,8 @@ def report(d) -> str:
            "## Baseline and the cheapest setting that meets the targets\n"]
     base = [r for r in rows if r["role"] == "baseline"][0]
     sel = [base] + ([best] if best else [])
+    out.insert(-1, "The best setting is the cheapest on the material pair among those that meet "
+               "every target for all four consistent pairs.\n")
     out.append(md_table([dict(r, setting="baseline" if r is base else "best") for r in sel],
                         ["setting"] + cols, fmt=fmt))
     if best:
@@ -194,7 +206,8 @@ def report(d) -> str:
                    + ", ".join(f"{k} {best[k]:.1e} (baseline {base[k]:.1e})" for k in KEYS)
                    + ".\n")
     if d["per_model"]:
-        out.append("\n## Every consistent pair at the best setting and at the baseline\n")
+        out.append("\n## Every consistent pair: rejected candidates (a pair missed a target), "
+                   "the best setting, and the baseline\n")
         out.append(md_table(d["per_model"], ["gauge", "role", "scheme", "ny", "dt_max", "tol",
                                              "steps", "stepping_s"] + KEYS, fmt=fmt))
     out.append("\n## Start-up\n")
