@@ -10,6 +10,7 @@ import dolfinx.fem.petsc as fem_petsc
 
 from . import compat
 from . import petsc_options as petsc_options_mod
+from .linear import DIFFERENTIAL
 
 
 class BlockAccess:
@@ -23,6 +24,14 @@ class BlockAccess:
         """Local (owned + ghost) values of one block, shape (nnodes, k) (k = m except for
         the field of a scalar or 2-tensor kind)."""
         return self.y.x.array[self.maps[name]].reshape(-1, self.sizes[name])
+
+    def owned_entries(self, differential: bool) -> np.ndarray:
+        """Sorted local indices of the owned entries of y in the differential blocks (u, q)
+        or in the algebraic ones (mu, auxiliary); empty if the problem has none."""
+        n_owned = compat.petsc_vec(self.y).getLocalSize()
+        parts = [idx[idx < n_owned] for name, idx in self.maps.items()
+                 if (name in DIFFERENTIAL) == differential]
+        return np.sort(np.concatenate(parts)) if parts else np.zeros(0, dtype=np.int64)
 
     def field_cartesian(self, name: str = "q") -> np.ndarray:
         """Nodal Cartesian values of the field (or mu): (n,), (n, m) or (n, m, m)."""

@@ -37,6 +37,9 @@ from typing import Callable
 
 from gauges.registry import Registry
 
+#: the blocks with a time derivative; mu and the auxiliary (curvature) blocks are algebraic
+DIFFERENTIAL = ("u", "q")
+
 
 @dataclass(frozen=True)
 class LinearSolver:
@@ -63,7 +66,7 @@ def split_fields(problem) -> tuple[list[int], list[int]]:
     alg, diff = [], []
     for name in problem.names:
         comps = list(range(offsets[name], offsets[name] + problem.sizes[name]))
-        (diff if name in ("u", "q") else alg).extend(comps)
+        (diff if name in DIFFERENTIAL else alg).extend(comps)
     return alg, diff
 
 
@@ -89,18 +92,16 @@ def _fieldsplit(problem) -> dict:
 def block_index_sets(problem):
     """(IS of the algebraic entries, IS of the differential entries): global indices of the
     owned entries of y, of mu and the auxiliary blocks against those of u and q."""
-    import numpy as np
     from petsc4py import PETSc
     from . import compat
-    x = compat.petsc_vec(problem.y)
-    start, end = x.getOwnershipRange()
-    alg, diff = [], []
-    for name in problem.names:
-        idx = problem.maps[name]
-        (diff if name in ("u", "q") else alg).append(idx[idx < end - start])
-    make = lambda parts: PETSc.IS().createGeneral(  # noqa: E731
-        np.sort(np.concatenate(parts)).astype(PETSc.IntType) + start, comm=problem.comm)
-    return (make(alg) if alg else None), (make(diff) if diff else None)
+    start = compat.petsc_vec(problem.y).getOwnershipRange()[0]
+    out = []
+    for differential in (False, True):
+        idx = problem.owned_entries(differential)
+        has = any((n in DIFFERENTIAL) == differential for n in problem.names)
+        out.append(PETSc.IS().createGeneral((idx + start).astype(PETSc.IntType),
+                                            comm=problem.comm) if has else None)
+    return tuple(out)
 
 
 def _configure_fieldsplit(stepper, pc):

@@ -23,6 +23,7 @@ from petsc4py import PETSc
 import dolfinx.fem.petsc as fem_petsc
 
 from . import compat, petsc_options, signals
+from .linear import DIFFERENTIAL
 from .errors import InputError, RunStopped
 
 
@@ -184,19 +185,14 @@ class TimeStepper:
         step, and measured on mu it held the estimate above the tolerance at any step and
         drove the step to dt_min (1D P2, 200-400 cells, rtol = atol = 1e-10, BDF4/5, at
         t ~ 0.04). A tolerance of 1e300 removes a component from PETSc's weighted norm."""
-        differential = [n for n in ("u", "q") if n in self.p.names]
-        algebraic = [n for n in self.p.names if n not in differential]
-        if error_control == "all" or not algebraic or not differential:
+        differential = self.p.owned_entries(True)
+        if error_control == "all" or len({n in DIFFERENTIAL for n in self.p.names}) < 2:
             ts.setTolerances(rtol=rtol, atol=atol)
             return
-        n_owned = self.x.getLocalSize()
         va, vr = self.x.duplicate(), self.x.duplicate()
         a, r = va.getArray(), vr.getArray()
         a[:], r[:] = 1e300, 0.0
-        for name in differential:
-            idx = self.p.maps[name]
-            idx = idx[idx < n_owned]
-            a[idx], r[idx] = atol, rtol
+        a[differential], r[differential] = atol, rtol
         del a, r
         self._tolerance_vecs = (vr, va)
         ts.setTolerances(rtol=vr, atol=va)

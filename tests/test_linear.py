@@ -61,7 +61,8 @@ def final_state(case: str, linear: str, tmp):
     Y = np.concatenate(MPI.COMM_WORLD.allgather(Y))
     order = np.lexsort(np.round(X, 10).T[::-1])
     pc = r.stepper.ts.getSNES().getKSP().getPC().getType()
-    return Y[order], dict(r.stepper.counters(), pc=pc)
+    expected = LINEAR[linear].options(p).get("pc_type")
+    return Y[order], dict(r.stepper.counters(), pc=pc, expected_pc=expected)
 
 
 @pytest.mark.parametrize("case", [c for c in CASES if c.startswith("flat")])
@@ -74,8 +75,7 @@ def test_linear_solver_matches_lu(linear, case, shared_tmp):
     # Newton stops at |F| <= 1e-9 |F0| (snes_rtol), GMRES at 1e-8 of its residual
     assert diff <= 1e-7 * scale, (linear, case, diff, scale)
     assert counters["linear_iterations"] > counters["newton_iterations"]   # (GMRES ran)
-    expected = LINEAR[linear].options(_problem(case)).get("pc_type")
-    assert counters["pc"] == expected, (counters["pc"], expected)
+    assert counters["pc"] == counters["expected_pc"], counters
 
 
 def test_fieldsplit_is_refused_on_closed_surfaces(shared_tmp):
