@@ -12,7 +12,8 @@ from mpi4py import MPI
 from run import scene as scene_mod
 from run.errors import InputError
 from run.evolve import Run
-from run.linear import LINEAR, split_fields
+from run import compat
+from run.linear import LINEAR, block_index_sets, split_fields
 
 from conftest import make_scene
 
@@ -98,3 +99,10 @@ def test_fieldsplit_separates_algebraic_blocks():
         comps = set(range(off[name], off[name] + p.sizes[name]))
         assert comps <= set(diff if name in ("u", "q") else alg), name
     assert {"u", "q", "mu"} <= set(p.names) and len(p.names) > 3
+    # and the index sets of the fieldsplit hold exactly those entries of y (global numbering)
+    start = compat.petsc_vec(p.y).getOwnershipRange()[0]
+    is_alg, is_diff = block_index_sets(p)
+    n_owned = compat.petsc_vec(p.y).getLocalSize()
+    for ix, names in ((is_alg, [n for n in p.names if n not in ("u", "q")]), (is_diff, ["u", "q"])):
+        want = np.sort(np.concatenate([p.maps[n][p.maps[n] < n_owned] for n in names]))
+        assert np.array_equal(ix.getIndices() - start, want), names
