@@ -112,7 +112,6 @@ def _configure_fieldsplit(stepper, pc):
     is_alg, is_diff = block_index_sets(stepper.p)
     if is_alg is not None and is_diff is not None:
         pc.setFieldSplitIS(("0", is_alg), ("1", is_diff))
-        stepper.index_sets = (is_alg, is_diff)
 
 
 LINEAR = Registry("linear solver")

@@ -84,8 +84,6 @@ class TimeStepper:
         # solver.linear (run.linear): the preset's options over these defaults
         preset = linear.options(p) if linear is not None else {}
         defaults.update(preset)
-        self._preset = preset
-        self.index_sets = None     # (set by linear.configure)
         if p.constraints:
             # a stiff penalty dominates the residual norm: the first Newton step raises it on
             # its way to the solution, and backtracking on that norm crawls (16 damped

@@ -17,13 +17,10 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 import sys
 import time
 from pathlib import Path
-
-import numpy as np
 
 from run.outdir import atomic_text
 from run.output import md_table
