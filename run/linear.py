@@ -123,17 +123,42 @@ LINEAR.register(LinearSolver(
     _fieldsplit, 1, _configure_fieldsplit))
 
 
+def fixed_field_only(problem) -> bool:
+    """The structure on which the fieldsplit is robust at every step size and scales: a
+    field on a fixed 2D surface, y = (q | mu). Its Schur complement S = A - B D^-1 C is then
+    shift M + lambda d2E/dq2 (B = lambda M, D = M), spectrally close to selfp's and a
+    Laplace-like matrix for one AMG V-cycle: 12-19 GMRES iterations from 10^4 to 6.4 10^5
+    unknowns, at dt = 1e-4 and at dt = 0.1, flat and on the sphere (docs/solvers.md). With
+    surface motion (a u block) the reduced Jacobian in (u, q) is indefinite or non-symmetric
+    at large steps (python3 -m run.bench.schur_spectrum) and AMG does not apply."""
+    return set(problem.names) == {"q", "mu"} and problem.surface.tdim == 2
+
+
 def linear_solver(scene) -> str:
-    """solver.linear: "auto" is "lu" (the fieldsplit preconditioner loses at the large
-    steps of adaptive runs: see the module docstring). "fieldsplit-amg" is for the flat
-    rectangle: on closed surfaces the algebraic block also holds the normal and curvature
-    unknowns, whose rows are not mass matrices, and Jacobi/selfp do not approximate it (the
-    FO-Helfrich sphere failed every Newton solve down to dt = 1e-11)."""
+    """solver.linear as the scene gives it, checked against the surface before anything is
+    built. "fieldsplit-amg" on a moving closed surface is refused: the algebraic block then
+    also holds the normal and curvature unknowns, whose rows are not mass matrices, and
+    Jacobi/selfp do not approximate it (the FO-Helfrich sphere failed every Newton solve
+    down to dt = 1e-11). On a fixed surface (flow.motion = "none") there are none."""
     from .errors import InputError
     name = scene["solver"]["linear"]
-    if name == "fieldsplit-amg" and scene["surface"]["kind"] != "periodic-rectangle":
+    kind = scene["surface"]["kind"]
+    if (name == "fieldsplit-amg" and kind != "periodic-rectangle"
+            and scene["flow"]["motion"] != "none"):
         raise InputError(
-            f"solver.linear = \"fieldsplit-amg\" is for the flat periodic rectangle, not for "
-            f"surface.kind = \"{scene['surface']['kind']}\": its Schur approximation does not "
-            "hold for the curvature blocks of a closed surface; use solver.linear = \"lu\"")
-    return "lu" if name == "auto" else name
+            f"solver.linear = \"fieldsplit-amg\" is for the flat periodic rectangle or a fixed "
+            f"surface (flow.motion = \"none\"), not for a moving surface.kind = \"{kind}\": its "
+            "Schur approximation does not hold for the curvature blocks of a moving closed "
+            "surface; use solver.linear = \"lu\"")
+    return name
+
+
+def resolve(scene, problem) -> str:
+    """The linear solver a run uses: "auto" is "fieldsplit-amg" for a field on a fixed 2D
+    surface (fixed_field_only: there it wins at every step size, 8x at 1.6 10^5 unknowns)
+    and "lu" otherwise (with surface motion the fieldsplit loses at the large steps of
+    adaptive runs, and in 1D the banded LU costs O(N) already)."""
+    name = linear_solver(scene)
+    if name != "auto":
+        return name
+    return "fieldsplit-amg" if fixed_field_only(problem) else "lu"

@@ -35,8 +35,9 @@ class Snapshots:
             self.flat_mesh = output.FlatMesh(P, cell, p.degree, surf.size,
                                              extrude=surf.cells[0] if surf.reduced else 0)
         fm = self.flat_mesh
-        state = {"t": t, "energy": energy, "Y": fm.Y, "D": D,
-                 "u": D["u"].reshape(-1, 2)[fm.first]}
+        # (a fixed surface, flow.motion = "none", has no displacement block)
+        u = D["u"].reshape(-1, 2)[fm.first] if "u" in D else np.zeros_like(fm.Y)
+        state = {"t": t, "energy": energy, "Y": fm.Y, "D": D, "u": u}
         if "q" in D:
             k = p.sizes["q"]
             state.update(fieldview.state_entries(p.kind, D["q"].reshape(-1, k)[fm.first], 2,
@@ -55,7 +56,7 @@ class Snapshots:
             return
         fm, D = self.flat_mesh, state["D"]
         Y = fm.reference_points()
-        u = fm.point_values(D["u"])
+        u = fm.point_values(D["u"]) if "u" in D else np.zeros_like(Y)
         pdata = {"displacement": output.pad3(u), "Y": output.pad3(Y)}
         if "q" in D:
             p = self.run.problem
@@ -223,6 +224,7 @@ class Summary:
             if r.last_row is not None:
                 c["final_ranges"] = p.ranges()
         if getattr(r, "stepper", None) is not None:
+            c["linear_solver"] = r.linear_solver
             c["counters"] = r.stepper.counters()
             c["counters"]["energy_rejections"] = r.energy_rejections
         self.collected = c
@@ -243,7 +245,7 @@ class Summary:
             if getattr(r.stop, "signal", None):
                 s["stop"]["signal"] = r.stop.signal
         for k in ("unknowns", "dofs", "active_terms", "energy_terms", "compile_time_s",
-                  "quadrature_degree", "counters"):
+                  "quadrature_degree", "linear_solver", "counters"):
             if k in c:
                 s[k] = c[k]
         if r.last_row is not None:

@@ -1,8 +1,10 @@
 """Every linear solver of the registry (run.linear.LINEAR, solver.linear) gives the solution of
 plain LU to the solver tolerance on the flat 2D twist (u, q | mu), with small and large
-steps, serially and on 2 ranks (the whole module is in the mpi subset); the fieldsplit
-preconditioner is refused on a closed surface (its algebraic block also holds the curvature
-unknowns, u, q | mu, nh, H) with one line."""
+steps, and on fixed surfaces (q | mu: flat and the sphere, where "auto" picks the
+fieldsplit), serially and on 2 ranks (the whole module is in the mpi subset); the fieldsplit
+preconditioner is refused on a moving closed surface (its algebraic block also holds the
+curvature unknowns, u, q | mu, nh, H) with one line; "auto" picks it exactly on fixed 2D
+surfaces."""
 from __future__ import annotations
 
 import numpy as np
@@ -27,6 +29,14 @@ CASES = {
                              time={"t_end": 5e-4, "dt": 1e-4, "adaptive": False}),
     "flat-large-steps": dict(surface={"cells": [8, 8], "symmetry": "none"},
                              time={"t_end": 0.15, "dt": 0.05, "adaptive": False}),
+    # fixed surfaces (y = q | mu), steps of 0.1 (the Hessian dominates the mass matrix)
+    "flat-fixed-large-steps": dict(surface={"cells": [8, 8], "symmetry": "none"},
+                                   flow={"motion": "none"},
+                                   time={"t_end": 0.3, "dt": 0.1, "adaptive": False}),
+    "sphere-fixed-large-steps": dict(surface={"kind": "sphere", "refinement": 2},
+                                     field={"initial": ["-y", "x", "0"], "noise": 0.5},
+                                     energy={"K": 0.1, "omega": 1.0}, flow={"motion": "none"},
+                                     time={"t_end": 0.3, "dt": 0.1, "adaptive": False}),
     # a closed surface with curvature blocks and the area penalty: FO-Helfrich on the sphere
     "sphere-helfrich": dict(surface={"kind": "sphere", "refinement": 1},
                             field={"initial": ["1", "0", "0.8*x"]},
@@ -66,7 +76,7 @@ def final_state(case: str, linear: str, tmp):
     return Y[order], dict(r.stepper.counters(), pc=pc, expected_pc=expected)
 
 
-@pytest.mark.parametrize("case", [c for c in CASES if c.startswith("flat")])
+@pytest.mark.parametrize("case", [c for c in CASES if c != "sphere-helfrich"])
 @pytest.mark.parametrize("linear", [n for n in LINEAR if n != "lu"])
 def test_linear_solver_matches_lu(linear, case, shared_tmp):
     ref, _ = final_state(case, "lu", shared_tmp / case)
@@ -80,7 +90,7 @@ def test_linear_solver_matches_lu(linear, case, shared_tmp):
 
 
 def test_fieldsplit_is_refused_on_closed_surfaces(shared_tmp):
-    with pytest.raises(InputError, match="fieldsplit-amg.*flat periodic rectangle.*lu"):
+    with pytest.raises(InputError, match="fieldsplit-amg.*fixed surface.*moving.*lu"):
         final_state("sphere-helfrich", "fieldsplit-amg", shared_tmp)
 
 
@@ -106,3 +116,25 @@ def test_fieldsplit_separates_algebraic_blocks():
     for ix, names in ((is_alg, [n for n in p.names if n not in ("u", "q")]), (is_diff, ["u", "q"])):
         want = np.sort(np.concatenate([p.maps[n][p.maps[n] < n_owned] for n in names]))
         assert np.array_equal(ix.getIndices() - start, want), names
+
+
+@pytest.mark.parametrize("case, motion, expected", [
+    ("flat-small-steps", "full", "lu"), ("flat-small-steps", "none", "fieldsplit-amg"),
+    ("sphere-fixed-large-steps", "none", "fieldsplit-amg"), ("sphere-helfrich", "full", "lu")])
+def test_auto_picks_the_fieldsplit_on_fixed_surfaces_only(case, motion, expected):
+    from run.linear import resolve
+    sections = {k: dict(v) for k, v in CASES[case].items()}
+    sections.setdefault("flow", {})["motion"] = motion
+    sc = scene(sections)
+    assert sc["solver"]["linear"] == "auto"
+    from run.compose import build_problem
+    assert resolve(sc, build_problem(sc)) == expected
+
+
+def test_auto_keeps_lu_in_1d():
+    """(the banded LU of the 1D reduction is O(N) already)"""
+    from run.compose import build_problem
+    from run.linear import resolve
+    sc = make_scene(output=dict(QUIET), flow={"motion": "none"})
+    assert sc["surface"]["symmetry"] == "y1"
+    assert resolve(sc, build_problem(sc)) == "lu"
