@@ -19,16 +19,19 @@ Jacobian of the primal flow, mu eliminated) is approximated by A - B diag(D)^-1 
 "selfp") and preconditioned by one V-cycle of algebraic multigrid (BoomerAMG from hypre, which
 both Debian PETSc builds have, else GAMG). Each application costs O(N).
 
-Measured (flat twist, material gauge, P1): at the paper's first steps (dt = 1e-4) 15-16
-GMRES iterations per Newton step at 100 x 100 cells and 1.7 s per step against 10.2 s for
-LU. At large steps from the initial state (dt = 0.1) it needs 40-110 iterations and fails
-some Newton solves (PETSc then shortens the step), and is slower than LU. Tried and not
-enough (docs/performance.md): the lumped inverse of D (ainv lump); the exact Schur matrix,
-assembled as the Jacobian of the primal rows (with LU on it and Jacobi for D, 2 iterations:
-the splitting is exact), but preconditioned by one V-cycle of GAMG or BoomerAMG it needs
-13-200 iterations at dt = 0.1 -- the coupled (u, q) block with the shape Hessian is not a
-matrix one AMG cycle approximates. So it is opt-in, for runs with small steps; "lu" stays the
-default.
+Where it holds (docs/solvers.md, docs/scaling.md): for a field on a fixed surface (y = q | mu)
+B = lambda M and C = -d2E/dq2, so S = shift M + lambda d2E/dq2 is symmetric positive and
+Laplace-like, eig(Sp^-1 S) lies in [0.6, 1.9], and one V-cycle gives 12-19 GMRES iterations
+from 10^4 to 6.4 10^5 unknowns at dt = 1e-4 and 0.1 (P1): "auto" takes it there
+(fieldsplit_wins). With surface motion S is the reduced Jacobian in (u, q): at small steps
+shift M dominates and it works (15-22 iterations at dt = 1e-4), but at large steps it is
+indefinite in the material gauge (24 of 1024 eigenvalues negative at 16 x 16 cells, 66 at
+24 x 24; eig(Sp^-1 S) has negative real parts, 143 iterations even with an exact solve of
+Sp) and strongly non-symmetric in the others (upper: asymmetry 1.8, and BoomerAMG fails on
+Sp) -- ``python3 -m run.bench.schur_spectrum`` prints these numbers. No AMG cycle
+approximates such a matrix, so with surface motion "lu" stays the default and this solver is
+opt-in for runs with small steps. With P2 the Schur approximation holds but one BoomerAMG
+cycle does not (28-52 iterations flat, no convergence on the sphere at refinement 4).
 """
 from __future__ import annotations
 
@@ -119,7 +122,7 @@ LINEAR.register(LinearSolver(
     "lu", "GMRES + reused MUMPS LU (plain LU in 1D): robust at every step", _lu, None))
 LINEAR.register(LinearSolver(
     "fieldsplit-amg", "GMRES + Schur fieldsplit (algebraic | differential blocks), "
-    "AMG on the Schur complement: O(N) per iteration, for small steps",
+    "AMG on the Schur complement: O(N) per iteration; fixed surfaces, or small steps",
     _fieldsplit, 1, _configure_fieldsplit))
 
 
@@ -132,6 +135,14 @@ def fixed_field_only(problem) -> bool:
     surface motion (a u block) the reduced Jacobian in (u, q) is indefinite or non-symmetric
     at large steps (python3 -m run.bench.schur_spectrum) and AMG does not apply."""
     return set(problem.names) == {"q", "mu"} and problem.surface.tdim == 2
+
+
+def fieldsplit_wins(problem) -> bool:
+    """Where "auto" takes the fieldsplit: fixed_field_only, with P1 elements. With P2 the
+    Schur approximation still holds (8-17 GMRES iterations with an exact solve of it) but one
+    BoomerAMG cycle on it does not: 28-52 iterations on the flat rectangle, and no
+    convergence in 400 on the fixed sphere at refinement 4 with dt = 0.1."""
+    return fixed_field_only(problem) and problem.degree == 1
 
 
 def linear_solver(scene) -> str:
@@ -154,11 +165,11 @@ def linear_solver(scene) -> str:
 
 
 def resolve(scene, problem) -> str:
-    """The linear solver a run uses: "auto" is "fieldsplit-amg" for a field on a fixed 2D
-    surface (fixed_field_only: there it wins at every step size, 8x at 1.6 10^5 unknowns)
+    """The linear solver a run uses: "auto" is "fieldsplit-amg" for a P1 field on a fixed 2D
+    surface (fieldsplit_wins: there it wins at every step size, 8x at 1.6 10^5 unknowns)
     and "lu" otherwise (with surface motion the fieldsplit loses at the large steps of
     adaptive runs, and in 1D the banded LU costs O(N) already)."""
     name = linear_solver(scene)
     if name != "auto":
         return name
-    return "fieldsplit-amg" if fixed_field_only(problem) else "lu"
+    return "fieldsplit-amg" if fieldsplit_wins(problem) else "lu"

@@ -303,8 +303,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "linear": Key(str, "auto", "the linear solver of the Newton steps (run/linear.py): "
                       "\"lu\" (GMRES + reused MUMPS LU; plain LU in 1D) or \"fieldsplit-amg\" "
                       "(GMRES + Schur fieldsplit of the algebraic and differential blocks with "
-                      "algebraic multigrid: O(N) per iteration; flat scenes with small steps); "
-                      "auto: lu", _one_of(["auto", "lu", "fieldsplit-amg"])),
+                      "algebraic multigrid: O(N) per iteration; robust for a field on a fixed "
+                      "surface, and with surface motion only at small steps); auto: "
+                      "fieldsplit-amg for a P1 field on a fixed 2D surface, else lu",
+                      _one_of(["auto", "lu", "fieldsplit-amg"])),
         "preconditioner": Key(str, "auto", "what the reused preconditioner is built from: "
                               "\"exact\" (the Jacobian) or \"geometry-frozen\" (the Jacobian with "
                               "the field energy's dependence on the surface frozen: far smaller "

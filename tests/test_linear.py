@@ -118,13 +118,15 @@ def test_fieldsplit_separates_algebraic_blocks():
         assert np.array_equal(ix.getIndices() - start, want), names
 
 
-@pytest.mark.parametrize("case, motion, expected", [
-    ("flat-small-steps", "full", "lu"), ("flat-small-steps", "none", "fieldsplit-amg"),
-    ("sphere-fixed-large-steps", "none", "fieldsplit-amg"), ("sphere-helfrich", "full", "lu")])
-def test_auto_picks_the_fieldsplit_on_fixed_surfaces_only(case, motion, expected):
+@pytest.mark.parametrize("case, motion, degree, expected", [
+    ("flat-small-steps", "full", 1, "lu"), ("flat-small-steps", "none", 1, "fieldsplit-amg"),
+    ("sphere-fixed-large-steps", "none", 1, "fieldsplit-amg"),
+    ("sphere-fixed-large-steps", "none", 2, "lu"), ("sphere-helfrich", "full", 1, "lu")])
+def test_auto_picks_the_fieldsplit_on_fixed_p1_surfaces_only(case, motion, degree, expected):
     from run.linear import resolve
     sections = {k: dict(v) for k, v in CASES[case].items()}
     sections.setdefault("flow", {})["motion"] = motion
+    sections["discretization"] = {"degree": degree}
     sc = scene(sections)
     assert sc["solver"]["linear"] == "auto"
     from run.compose import build_problem
@@ -138,3 +140,32 @@ def test_auto_keeps_lu_in_1d():
     sc = make_scene(output=dict(QUIET), flow={"motion": "none"})
     assert sc["surface"]["symmetry"] == "y1"
     assert resolve(sc, build_problem(sc)) == "lu"
+
+
+@pytest.mark.parametrize("motion, dt, definite", [("none", 0.1, True), ("full", 1e-4, True),
+                                                  ("full", 0.1, False)])
+def test_schur_complement_is_definite_exactly_where_auto_takes_the_fieldsplit(motion, dt,
+                                                                              definite):
+    """The reason for "auto" (run.bench.schur_spectrum): on a fixed surface, and with motion
+    at small steps, S = A - B D^-1 C is symmetric positive definite and selfp's Sp is
+    spectrally close (eig(Sp^-1 S) a positive cluster); with motion at dt = 0.1 the material
+    gauge's S is indefinite (24 negative eigenvalues at 16 x 16 cells, 66 at 24 x 24: more
+    with refinement; here at 8 x 8, 2)."""
+    if MPI.COMM_WORLD.size > 1:
+        pytest.skip("a dense serial computation")
+    from run.bench.schur_spectrum import spectrum
+    from run.compose import build_problem, set_initial_state
+    sc = scene({"surface": {"cells": [8, 8], "symmetry": "none"}, "flow": {"motion": motion}})
+    p = build_problem(sc)
+    set_initial_state(p, sc)
+    p.ydot.x.array[:] = 0.0
+    p.shift.value = 1.0 / dt
+    J = p.create_jacobian()
+    p.assemble_jacobian(J)
+    out = spectrum(J, *block_index_sets(p))
+    assert out["S_asymmetry"] < 1e-10, out          # (material gauge: a Hessian)
+    lo, hi = out["eig_Sp_inv_S_real_range"]
+    if definite:
+        assert out["S_negative_eigenvalues"] == 0 and 0.2 < lo and hi < 3.0, out
+    else:
+        assert out["S_negative_eigenvalues"] > 0, out
