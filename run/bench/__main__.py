@@ -1,9 +1,10 @@
-"""python3 -m run.bench {accuracy,schemes,hard,profile,curved,tensor,compile} [--quick] [--docs DIR] [--work DIR]
+"""python3 -m run.bench {accuracy,schemes,hard,profile,scaling,curved,tensor,compile} [--quick] [--docs DIR] [--work DIR]
 
 accuracy: error against wall time (docs/accuracy.{csv,png,md})
 schemes:  time schemes' work-precision on the paper's 1D scene, start-up (docs/schemes.{json,png,md})
 hard:     the hard cases (docs/hard_cases.{csv,md})
 profile:  where the time goes (docs/performance.md)
+scaling:  time per step against unknowns, LU and the fieldsplit, 1 and 2 ranks (docs/scaling.{md,json})
 curved:   closed surfaces: accuracy against cost, hard cases, time per step (docs/curved.md)
 tensor:   scalar, 2-tensor and Q-tensor fields, the LdG-Helfrich sphere (docs/tensor.md)
 compile:  form compilation per scene family, first run and cached (docs/compile_debianN.md)
@@ -19,10 +20,15 @@ from run._bootstrap import ensure_system_python, split_petsc_args
 from run import cli
 
 
+#: benchmark name -> module of run.bench (each has main(quick, docs, work))
+BENCHES = {"accuracy": "accuracy", "schemes": "schemes", "hard": "hard", "profile": "profile",
+           "scaling": "scaling", "curved": "curved", "tensor": "tensor", "compile": "compile"}
+
+
 def _main(ctx, argv):
     ours, petsc = split_petsc_args(argv, {"--docs", "--work"})
     ap = cli.ArgumentParser(prog="python3 -m run.bench", description=__doc__.split("\n\n")[0])
-    ap.add_argument("what", choices=["accuracy", "schemes", "hard", "profile", "curved", "tensor", "compile"])
+    ap.add_argument("what", choices=list(BENCHES))
     ap.add_argument("--quick", action="store_true", help="small version")
     ap.add_argument("--docs", default="docs", help="where the results go (default docs/)")
     ap.add_argument("--work", default=None, help="run folders (default results/bench_<what>)")
@@ -40,20 +46,8 @@ def _main(ctx, argv):
     outdir.prepare(work, ctx.comm, overwrite=True, patterns=(), what="--work")
     ctx.out = work
     t0 = time.perf_counter()
-    if a.what == "accuracy":
-        from run.bench import accuracy as mod
-    elif a.what == "schemes":
-        from run.bench import schemes as mod
-    elif a.what == "hard":
-        from run.bench import hard as mod
-    elif a.what == "curved":
-        from run.bench import curved as mod
-    elif a.what == "tensor":
-        from run.bench import tensor as mod
-    elif a.what == "compile":
-        from run.bench import compile as mod
-    else:
-        from run.bench import profile as mod
+    import importlib
+    mod = importlib.import_module(f"run.bench.{BENCHES[a.what]}")
     mod.main(a.quick, docs, work)
     cli.quiet_print(f"gaugeflow bench {a.what}: done in {time.perf_counter() - t0:.0f} s; "
                     f"see {docs}/")

@@ -1,5 +1,7 @@
 """One profiling measurement (run by run.bench.profile in a fresh process; prints a line
-"PROFILE {json}" on rank 0). --cells 0 means the shipped 2D scene's own mesh."""
+"PROFILE {json}" on rank 0). The scene is a shipped one (--scene, default flat_twist_2d):
+--cells N sets an N x N rectangle (0: the scene's own mesh), --refinement L the level of a
+sphere or torus. Linear solver: "linear" in the output (solver.linear after "auto")."""
 from __future__ import annotations
 
 import json
@@ -11,9 +13,12 @@ from run import cli
 
 
 def _main(ctx, argv):
-    ours, petsc = split_petsc_args(argv, {"--cells", "--steps", "--dt", "--t-end", "--set"})
+    ours, petsc = split_petsc_args(argv, {"--cells", "--steps", "--dt", "--t-end", "--set",
+                                             "--scene", "--refinement"})
     ap = cli.ArgumentParser(prog="python3 -m run.bench.profile_one")
-    ap.add_argument("--cells", type=int, required=True)
+    ap.add_argument("--scene", default="flat_twist_2d")
+    ap.add_argument("--cells", type=int, default=0)
+    ap.add_argument("--refinement", type=int, default=None)
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--dt", type=float, default=1e-4)
     ap.add_argument("--t-end", type=float, default=None)
@@ -29,12 +34,14 @@ def _main(ctx, argv):
     ov = []
     if a.cells:
         ov.append(f"surface.cells=[{a.cells}, {a.cells}]")
+    if a.refinement is not None:
+        ov.append(f"surface.refinement={a.refinement}")
     if a.t_end is None:
         ov += [f"time.dt={a.dt!r}", "time.adaptive=false", f"time.t_end={a.steps * a.dt!r}",
                "output.times=[]"]
     else:
         ov += [f"time.t_end={a.t_end!r}"]
-    sc = scene("flat_twist_2d", ov + a.set)
+    sc = scene(a.scene, ov + a.set)
     t0 = time.perf_counter()
     r = run(sc, f"/tmp/gaugeflow-profile-{comm.rank}-{a.cells}")
     total = time.perf_counter() - t0
@@ -57,7 +64,11 @@ def _main(ctx, argv):
            "stepping_s": stepping, "per_step_s": stepping / n, "assembly_s": asm,
            "linear_solve_s": ksp, "factorization_s": factor, "other_s": stepping - tsstep,
            "compile_s": p.compile_time, "total_s": total,
-           "energy": s.get("final", {}).get("energy")}
+           "energy": s.get("final", {}).get("energy"), "linear": s.get("linear_solver"),
+           "scene": a.scene}
+    import resource
+    rss = comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, op=MPI.SUM)
+    out["peak_rss_mb"] = rss / 1024.0      # (kB on Linux) summed over the ranks
     if comm.rank == 0:
         print("PROFILE " + json.dumps(out), flush=True)
     return 0
