@@ -5,6 +5,7 @@ sphere or torus. Linear solver: "linear" in the output (solver.linear after "aut
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 
@@ -69,6 +70,8 @@ def _main(ctx, argv):
     import resource
     rss = comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, op=MPI.SUM)
     out["peak_rss_mb"] = rss / 1024.0      # (kB on Linux) summed over the ranks
+    # (a second busy process on a 2-core machine makes the times upper bounds: say so)
+    out["load_1min"] = os.getloadavg()[0]
     if comm.rank == 0:
         print("PROFILE " + json.dumps(out), flush=True)
     return 0
