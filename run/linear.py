@@ -137,12 +137,21 @@ def fixed_field_only(problem) -> bool:
     return set(problem.names) == {"q", "mu"} and problem.surface.tdim == 2
 
 
+#: below this many unknowns "auto" keeps LU: on the fixed sphere at refinement 4 (15372) the
+#: whole shipped run took 66 s with the fieldsplit and 60 s with the reused LU (the Jacobian
+#: assembly, at every Newton iteration for the fieldsplit, dominates there); at 4 10^4 on the
+#: flat rectangle one solve costs 0.3 s against 1.5 s for LU (docs/solvers.md)
+AUTO_MIN_UNKNOWNS = 30_000
+
+
 def fieldsplit_wins(problem) -> bool:
-    """Where "auto" takes the fieldsplit: fixed_field_only, with P1 elements. With P2 the
+    """Where "auto" takes the fieldsplit: fixed_field_only, with P1 elements, from
+    AUTO_MIN_UNKNOWNS unknowns. With P2 the
     Schur approximation still holds (8-17 GMRES iterations with an exact solve of it) but one
     BoomerAMG cycle on it does not: 28-52 iterations on the flat rectangle, and no
     convergence in 400 on the fixed sphere at refinement 4 with dt = 0.1."""
-    return fixed_field_only(problem) and problem.degree == 1
+    return (fixed_field_only(problem) and problem.degree == 1
+            and problem.describe()["dofs"] >= AUTO_MIN_UNKNOWNS)
 
 
 def linear_solver(scene) -> str:
@@ -166,7 +175,8 @@ def linear_solver(scene) -> str:
 
 def resolve(scene, problem) -> str:
     """The linear solver a run uses: "auto" is "fieldsplit-amg" for a P1 field on a fixed 2D
-    surface (fieldsplit_wins: there it wins at every step size, 8x at 1.6 10^5 unknowns)
+    surface with at least AUTO_MIN_UNKNOWNS unknowns (fieldsplit_wins: there it wins at every
+    step size, 8x at 1.6 10^5 unknowns)
     and "lu" otherwise (with surface motion the fieldsplit loses at the large steps of
     adaptive runs, and in 1D the banded LU costs O(N) already)."""
     name = linear_solver(scene)

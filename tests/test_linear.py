@@ -122,8 +122,11 @@ def test_fieldsplit_separates_algebraic_blocks():
     ("flat-small-steps", "full", 1, "lu"), ("flat-small-steps", "none", 1, "fieldsplit-amg"),
     ("sphere-fixed-large-steps", "none", 1, "fieldsplit-amg"),
     ("sphere-fixed-large-steps", "none", 2, "lu"), ("sphere-helfrich", "full", 1, "lu")])
-def test_auto_picks_the_fieldsplit_on_fixed_p1_surfaces_only(case, motion, degree, expected):
+def test_auto_picks_the_fieldsplit_on_fixed_p1_surfaces_only(case, motion, degree, expected,
+                                                             monkeypatch):
+    import run.linear
     from run.linear import resolve
+    monkeypatch.setattr(run.linear, "AUTO_MIN_UNKNOWNS", 0)   # (small meshes here)
     sections = {k: dict(v) for k, v in CASES[case].items()}
     sections.setdefault("flow", {})["motion"] = motion
     sections["discretization"] = {"degree": degree}
@@ -133,10 +136,23 @@ def test_auto_picks_the_fieldsplit_on_fixed_p1_surfaces_only(case, motion, degre
     assert resolve(sc, build_problem(sc)) == expected
 
 
-def test_auto_keeps_lu_in_1d():
+def test_auto_keeps_lu_on_small_meshes():
+    """(below AUTO_MIN_UNKNOWNS the reused LU is as fast: the Jacobian assembly dominates)"""
+    from run.compose import build_problem
+    from run.linear import AUTO_MIN_UNKNOWNS, resolve
+    sections = {k: dict(v) for k, v in CASES["sphere-fixed-large-steps"].items()}
+    sc = scene(sections)
+    p = build_problem(sc)
+    assert p.describe()["dofs"] < AUTO_MIN_UNKNOWNS
+    assert resolve(sc, p) == "lu"
+
+
+def test_auto_keeps_lu_in_1d(monkeypatch):
     """(the banded LU of the 1D reduction is O(N) already)"""
+    import run.linear
     from run.compose import build_problem
     from run.linear import resolve
+    monkeypatch.setattr(run.linear, "AUTO_MIN_UNKNOWNS", 0)
     sc = make_scene(output=dict(QUIET), flow={"motion": "none"})
     assert sc["surface"]["symmetry"] == "y1"
     assert resolve(sc, build_problem(sc)) == "lu"

@@ -4,9 +4,9 @@ speed-up on 2 ranks (docs/scaling.{md,json}).
 
 Ladders: the flat rectangle and the sphere with a P1 field on the fixed surface (flow.motion
 = "none", y = (q | mu): the structure on which "auto" picks the fieldsplit, run.linear), at
-large steps (3 steps of dt = 0.1 from t = 0, where the Hessian dominates the mass matrix; the
-fieldsplit also at small ones, dt = 1e-4). Plain LU stops where one factorization takes
-minutes, and is measured at large steps only (its cost does not depend on the step).
+large steps (3 steps of dt = 0.1 from t = 0, where the Hessian dominates the mass matrix and
+an iterative solver is tested hardest). Plain LU stops where one factorization takes minutes.
+Results are written after every point, so a run cut short keeps what it measured.
 Each point is a fresh process (python3 -m run.bench.profile_one).
 """
 from __future__ import annotations
@@ -34,12 +34,12 @@ LADDERS = {
     "flat, fixed, P1": (["--scene", "flat_twist_2d", "--set", FIXED], "--cells",
                         (50, 100, 200, 400), (50, 100, 200)),
     "sphere, fixed, P1": (["--scene", "sphere_fo_fixed"], "--refinement",
-                          (3, 4, 5, 6, 7), (3, 4, 5)),
+                          (3, 4, 5, 6), (3, 4, 5)),
 }
 QUICK = {k: (a, f, s[:3], l[:2]) for k, (a, f, s, l) in LADDERS.items()}
 SOLVERS = {"fieldsplit-amg": ["--set", "solver.linear=\"fieldsplit-amg\""],
            "lu": ["--set", "solver.linear=\"lu\"", "--set", "solver.reuse_preconditioner=1"]}
-STEPS = {"large steps (dt = 0.1)": (3, 0.1), "small steps (dt = 1e-4)": (3, 1e-4)}
+STEPS = {"large steps (dt = 0.1)": (3, 0.1)}
 
 
 def one(args: list, ranks: int = 1, timeout: float = 3600) -> dict:
@@ -82,7 +82,9 @@ def main(quick: bool, docs: Path, work: Path, echo=print):
                                             repr(dt)], timeout=1200)
                     d.update(ladder=lname, steps_kind=sname, solver=solver, size=n, ranks=1)
                     ladder.append(d)
+                    _write(docs, quick, rows + ladder, fits, [])
                 rows += ladder
+                _write(docs, quick, rows, fits, [])
                 fits.append({"ladder": lname, "steps_kind": sname, "solver": solver,
                              "exponent": exponent(ladder),
                              "exponent_last_two": exponent(ladder[-2:])})
@@ -103,6 +105,11 @@ def main(quick: bool, docs: Path, work: Path, echo=print):
                               if "error" not in d and "error" not in one_rank else None),
                      energy_1rank=one_rank.get("energy"))
             par.append(d)
+            _write(docs, quick, rows, fits, par)
+    _write(docs, quick, rows, fits, par)
+
+
+def _write(docs: Path, quick: bool, rows, fits, par):
     out = {"machine": machine(), "rows": rows, "fits": fits, "two_ranks": par}
     stem = "scaling_quick" if quick else "scaling"
     atomic_text(docs / f"{stem}.json", json.dumps(out, indent=1, default=str))
@@ -122,19 +129,22 @@ def report(out: dict) -> str:
              "", f"Machine: {out['machine']}. Written by `python3 -m run.bench scaling`; each point "
              "is `python3 -m run.bench.profile_one --scene S --cells N | --refinement L --steps 3 "
              "--dt DT --set solver.linear=...` in a fresh process (LU: plain MUMPS LU every "
-             "Newton iteration). Fixed surfaces (flow.motion = \"none\"): y = (q | mu).", ""]
+             "Newton iteration). Fixed surfaces (flow.motion = \"none\"): y = (q | mu). \"load\" is "
+             "the 1-minute load average at the end of the point (above 1 on 2 cores: another "
+             "process ran, the time is an upper bound).", ""]
     head = ["ladder", "steps", "solver", "size", "unknowns", "s/step", "linear solve s",
-            "newton", "krylov/newton", "peak MB", "kB/unknown"]
+            "newton", "krylov/newton", "peak MB", "kB/unknown", "load"]
     body = []
     for r in out["rows"]:
         if "error" in r:
             body.append([r["ladder"], r["steps_kind"], r["solver"], r["size"], "", r["error"],
-                         "", "", "", "", ""])
+                         "", "", "", "", "", ""])
             continue
         kpn = r["krylov"] / max(r["newton"], 1)
         body.append([r["ladder"], r["steps_kind"], r["solver"], r["size"], r["dofs"],
                      _g(r["per_step_s"]), _g(r["linear_solve_s"]), r["newton"], _g(kpn, "{:.1f}"),
-                     _g(r["peak_rss_mb"], "{:.0f}"), _g(1024 * r["peak_rss_mb"] / r["dofs"], "{:.1f}")])
+                     _g(r["peak_rss_mb"], "{:.0f}"), _g(1024 * r["peak_rss_mb"] / r["dofs"], "{:.1f}"),
+                     _g(r.get("load_1min"), "{:.1f}")])
     lines += _table(head, body) + [""]
     lines += ["## Fitted exponents (s/step ~ unknowns^p)", ""]
     lines += _table(["ladder", "steps", "solver", "p (all sizes)", "p (largest two)"],
