@@ -22,8 +22,8 @@ both Debian PETSc builds have, else GAMG). Each application costs O(N).
 Where it holds (docs/solvers.md, docs/scaling.md): for a field on a fixed surface (y = q | mu)
 B = lambda M and C = -d2E/dq2, so S = shift M + lambda d2E/dq2 is symmetric positive and
 Laplace-like, eig(Sp^-1 S) lies in [0.6, 1.9], and one V-cycle gives 12-19 GMRES iterations
-from 10^4 to 6.4 10^5 unknowns at dt = 1e-4 and 0.1 (P1): "auto" takes it there
-(fieldsplit_wins). With surface motion S is the reduced Jacobian in (u, q): at small steps
+from 10^4 to 6.4 10^5 unknowns at dt = 1e-4 and 0.1 on the flat rectangle (P1): "auto"
+takes it there (fieldsplit_wins; on the fixed sphere the AMG cycle degrades with refinement). With surface motion S is the reduced Jacobian in (u, q): at small steps
 shift M dominates and it works (15-22 iterations at dt = 1e-4), but at large steps it is
 indefinite in the material gauge (24 of 1024 eigenvalues negative at 16 x 16 cells, 66 at
 24 x 24; eig(Sp^-1 S) has negative real parts, 143 iterations even with an exact solve of
@@ -122,16 +122,16 @@ LINEAR.register(LinearSolver(
     "lu", "GMRES + reused MUMPS LU (plain LU in 1D): robust at every step", _lu, None))
 LINEAR.register(LinearSolver(
     "fieldsplit-amg", "GMRES + Schur fieldsplit (algebraic | differential blocks), "
-    "AMG on the Schur complement: O(N) per iteration; fixed surfaces, or small steps",
+    "AMG on the Schur complement: O(N) per iteration; fixed surfaces (flat: scales), or small steps",
     _fieldsplit, 1, _configure_fieldsplit))
 
 
 def fixed_field_only(problem) -> bool:
-    """The structure on which the fieldsplit is robust at every step size and scales: a
-    field on a fixed 2D surface, y = (q | mu). Its Schur complement S = A - B D^-1 C is then
-    shift M + lambda d2E/dq2 (B = lambda M, D = M), spectrally close to selfp's and a
-    Laplace-like matrix for one AMG V-cycle: 12-19 GMRES iterations from 10^4 to 6.4 10^5
-    unknowns, at dt = 1e-4 and at dt = 0.1, flat and on the sphere (docs/solvers.md). With
+    """The structure on which the fieldsplit's Schur approximation holds at every step size:
+    a field on a fixed 2D surface, y = (q | mu). Its Schur complement S = A - B D^-1 C is
+    then shift M + lambda d2E/dq2 (B = lambda M, D = M), spectrally close to selfp's Sp: on
+    the flat rectangle a Laplace-like matrix for one AMG V-cycle, 11-13 GMRES iterations from
+    10^4 to 6.4 10^5 unknowns at dt = 0.1 (docs/scaling.md). With
     surface motion (a u block) the reduced Jacobian in (u, q) is indefinite or non-symmetric
     at large steps (python3 -m run.bench.schur_spectrum) and AMG does not apply."""
     return set(problem.names) == {"q", "mu"} and problem.surface.tdim == 2
@@ -145,12 +145,17 @@ AUTO_MIN_UNKNOWNS = 30_000
 
 
 def fieldsplit_wins(problem) -> bool:
-    """Where "auto" takes the fieldsplit: fixed_field_only, with P1 elements, from
-    AUTO_MIN_UNKNOWNS unknowns. With P2 the
+    """Where "auto" takes the fieldsplit: fixed_field_only on the flat rectangle (m = 2), with
+    P1 elements, from AUTO_MIN_UNKNOWNS unknowns. On the fixed sphere the Schur approximation
+    holds (14-15 GMRES iterations with an exact solve of Sp at refinements 3-5) but the AMG
+    cycle on Sp degrades, 15, 20, 36 iterations at refinements 3, 4, 5 (BoomerAMG, also nodal,
+    and GAMG alike): the stiff part of Sp acts on the tangential components only, and its
+    near-kernel, normal fields f n_h with any f, is not smooth in the Cartesian components AMG
+    coarsens. There the fieldsplit is opt-in. With P2 the
     Schur approximation still holds (8-17 GMRES iterations with an exact solve of it) but one
     BoomerAMG cycle on it does not: 28-52 iterations on the flat rectangle, and no
     convergence in 400 on the fixed sphere at refinement 4 with dt = 0.1."""
-    return (fixed_field_only(problem) and problem.degree == 1
+    return (fixed_field_only(problem) and problem.degree == 1 and problem.m == 2
             and problem.describe()["dofs"] >= AUTO_MIN_UNKNOWNS)
 
 
@@ -174,8 +179,8 @@ def linear_solver(scene) -> str:
 
 
 def resolve(scene, problem) -> str:
-    """The linear solver a run uses: "auto" is "fieldsplit-amg" for a P1 field on a fixed 2D
-    surface with at least AUTO_MIN_UNKNOWNS unknowns (fieldsplit_wins: there it wins at every
+    """The linear solver a run uses: "auto" is "fieldsplit-amg" for a P1 field on the fixed
+    flat rectangle with at least AUTO_MIN_UNKNOWNS unknowns (fieldsplit_wins: there it wins at every
     step size, 8x at 1.6 10^5 unknowns)
     and "lu" otherwise (with surface motion the fieldsplit loses at the large steps of
     adaptive runs, and in 1D the banded LU costs O(N) already)."""

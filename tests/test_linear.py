@@ -3,8 +3,8 @@ plain LU to the solver tolerance on the flat 2D twist (u, q | mu), with small an
 steps, and on fixed surfaces (q | mu: flat and the sphere, where "auto" picks the
 fieldsplit), serially and on 2 ranks (the whole module is in the mpi subset); the fieldsplit
 preconditioner is refused on a moving closed surface (its algebraic block also holds the
-curvature unknowns, u, q | mu, nh, H) with one line; "auto" picks it exactly on fixed 2D
-surfaces."""
+curvature unknowns, u, q | mu, nh, H) with one line; "auto" picks it exactly for P1 on the
+fixed flat rectangle from AUTO_MIN_UNKNOWNS unknowns."""
 from __future__ import annotations
 
 import numpy as np
@@ -29,7 +29,8 @@ CASES = {
                              time={"t_end": 5e-4, "dt": 1e-4, "adaptive": False}),
     "flat-large-steps": dict(surface={"cells": [8, 8], "symmetry": "none"},
                              time={"t_end": 0.15, "dt": 0.05, "adaptive": False}),
-    # fixed surfaces (y = q | mu), steps of 0.1 (the Hessian dominates the mass matrix)
+    # fixed surfaces (y = q | mu; on the flat one "auto" picks the fieldsplit), steps of 0.1
+    # (the Hessian dominates the mass matrix)
     "flat-fixed-large-steps": dict(surface={"cells": [8, 8], "symmetry": "none"},
                                    flow={"motion": "none"},
                                    time={"t_end": 0.3, "dt": 0.1, "adaptive": False}),
@@ -120,9 +121,9 @@ def test_fieldsplit_separates_algebraic_blocks():
 
 @pytest.mark.parametrize("case, motion, degree, expected", [
     ("flat-small-steps", "full", 1, "lu"), ("flat-small-steps", "none", 1, "fieldsplit-amg"),
-    ("sphere-fixed-large-steps", "none", 1, "fieldsplit-amg"),
+    ("sphere-fixed-large-steps", "none", 1, "lu"),
     ("sphere-fixed-large-steps", "none", 2, "lu"), ("sphere-helfrich", "full", 1, "lu")])
-def test_auto_picks_the_fieldsplit_on_fixed_p1_surfaces_only(case, motion, degree, expected,
+def test_auto_picks_the_fieldsplit_on_the_fixed_p1_rectangle_only(case, motion, degree, expected,
                                                              monkeypatch):
     import run.linear
     from run.linear import resolve
@@ -140,7 +141,7 @@ def test_auto_keeps_lu_on_small_meshes():
     """(below AUTO_MIN_UNKNOWNS the reused LU is as fast: the Jacobian assembly dominates)"""
     from run.compose import build_problem
     from run.linear import AUTO_MIN_UNKNOWNS, resolve
-    sections = {k: dict(v) for k, v in CASES["sphere-fixed-large-steps"].items()}
+    sections = {k: dict(v) for k, v in CASES["flat-fixed-large-steps"].items()}
     sc = scene(sections)
     p = build_problem(sc)
     assert p.describe()["dofs"] < AUTO_MIN_UNKNOWNS
