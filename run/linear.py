@@ -57,6 +57,24 @@ def _lu(problem) -> dict:
     return {}
 
 
+#: relative tolerance of MUMPS's block-low-rank compression in "lu-blr": the factorization
+#: is then a preconditioner accurate to about this, which GMRES corrects (3 -> 3.5 Krylov
+#: iterations per Newton step on the 2D twist at 2.4 10^5 unknowns, the same energy to 3e-15)
+BLR_TOLERANCE = 1e-5
+#: from this many unknowns "auto" compresses the LU (below, the gain is under 1.3x)
+BLR_MIN_UNKNOWNS = 100_000
+
+
+def _lu_blr(problem) -> dict:
+    # ICNTL(35) = 2: BLR factorization, the compressed factors used in the solve; CNTL(7):
+    # the dropping tolerance. Always inside GMRES: an inexact factorization is a
+    # preconditioner, not a solver (with KSP preonly Newton would lose its quadratic rate)
+    from .petsc_options import lu_solver_type
+    if lu_solver_type() != "mumps":
+        return {}          # (another direct solver: plain "lu")
+    return {"ksp_type": "gmres", "mat_mumps_icntl_35": 2, "mat_mumps_cntl_7": BLR_TOLERANCE}
+
+
 def amg_type() -> str:
     from petsc4py import PETSc
     return "hypre" if PETSc.Sys.hasExternalPackage("hypre") else "gamg"
@@ -121,6 +139,9 @@ LINEAR = Registry("linear solver")
 LINEAR.register(LinearSolver(
     "lu", "GMRES + reused MUMPS LU (plain LU in 1D): robust at every step", _lu, None))
 LINEAR.register(LinearSolver(
+    "lu-blr", f"GMRES + reused MUMPS block-low-rank LU (compression {BLR_TOLERANCE:g}): robust at "
+    "every step, cheaper factorizations from 10^5 unknowns", _lu_blr, None))
+LINEAR.register(LinearSolver(
     "fieldsplit-amg", "GMRES + Schur fieldsplit (algebraic | differential blocks), "
     "AMG on the Schur complement: O(N) per iteration; fixed surfaces (flat: scales), or small steps",
     _fieldsplit, 1, _configure_fieldsplit))
@@ -180,11 +201,17 @@ def linear_solver(scene) -> str:
 
 def resolve(scene, problem) -> str:
     """The linear solver a run uses: "auto" is "fieldsplit-amg" for a P1 field on the fixed
-    flat rectangle with at least AUTO_MIN_UNKNOWNS unknowns (fieldsplit_wins: there it wins at every
+    flat rectangle with at least AUTO_MIN_UNKNOWNS unknowns, "lu-blr" for other 2D problems
+    from BLR_MIN_UNKNOWNS (3.6x faster per step than "lu" on the moving 2D twist at 2.4 10^5
+    unknowns), and "lu" below (fieldsplit_wins: there it wins at every
     step size, 8x at 1.6 10^5 unknowns)
     and "lu" otherwise (with surface motion the fieldsplit loses at the large steps of
     adaptive runs, and in 1D the banded LU costs O(N) already)."""
     name = linear_solver(scene)
     if name != "auto":
         return name
-    return "fieldsplit-amg" if fieldsplit_wins(problem) else "lu"
+    if fieldsplit_wins(problem):
+        return "fieldsplit-amg"
+    if problem.surface.tdim == 2 and problem.describe()["dofs"] >= BLR_MIN_UNKNOWNS:
+        return "lu-blr"
+    return "lu"

@@ -301,13 +301,15 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                     "changes); 1: plain LU every iteration; 0: automatic (1 "
                                     "in 1D, 5 in 2D)", _count(0, 1000)),
         "linear": Key(str, "auto", "the linear solver of the Newton steps (run/linear.py): "
-                      "\"lu\" (GMRES + reused MUMPS LU; plain LU in 1D) or \"fieldsplit-amg\" "
+                      "\"lu\" (GMRES + reused MUMPS LU; plain LU in 1D), \"lu-blr\" (the same "
+                      "with MUMPS's block-low-rank compression, cheaper from 1e5 unknowns) or "
+                      "\"fieldsplit-amg\" "
                       "(GMRES + Schur fieldsplit of the algebraic and differential blocks with "
                       "algebraic multigrid: O(N) per iteration; robust for a field on a fixed "
                       "surface, and with surface motion only at small steps); auto: "
                       "fieldsplit-amg for a P1 field on the fixed flat rectangle from 3e4 "
-                      "unknowns, else lu",
-                      _one_of(["auto", "lu", "fieldsplit-amg"])),
+                      "unknowns, else lu-blr in 2D from 1e5 unknowns, else lu",
+                      _one_of(["auto", "lu", "lu-blr", "fieldsplit-amg"])),
         "preconditioner": Key(str, "auto", "what the reused preconditioner is built from: "
                               "\"exact\" (the Jacobian) or \"geometry-frozen\" (the Jacobian with "
                               "the field energy's dependence on the surface frozen: far smaller "

@@ -113,8 +113,9 @@ class TimeStepper:
             # energy was 5e-6 too low by the step-norm test, and no later step could follow)
             defaults["snes_stol"] = 1e-15
         # the sub-solvers of a fieldsplit preconditioner read their options when it is first
-        # set up, at the first linear solve: those stay in the database for the run
-        for k in [k for k in defaults if k.startswith("fieldsplit_")]:
+        # set up, at the first linear solve, and MUMPS reads its controls at every
+        # factorization: those stay in the database for the run
+        for k in [k for k in defaults if k.startswith(("fieldsplit_", "mat_mumps_"))]:
             persistent[k] = defaults.pop(k)
         defaults.update(scheme.options)
         defaults["ts_adapt_type"] = "basic" if adaptive else "none"

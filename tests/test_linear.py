@@ -72,9 +72,15 @@ def final_state(case: str, linear: str, tmp):
     X = np.concatenate(MPI.COMM_WORLD.allgather(X))
     Y = np.concatenate(MPI.COMM_WORLD.allgather(Y))
     order = np.lexsort(np.round(X, 10).T[::-1])
-    pc = r.stepper.ts.getSNES().getKSP().getPC().getType()
-    expected = LINEAR[linear].options(p).get("pc_type")
-    return Y[order], dict(r.stepper.counters(), pc=pc, expected_pc=expected)
+    pc = r.stepper.ts.getSNES().getKSP().getPC()
+    preset = LINEAR[linear].options(p)
+    out = dict(r.stepper.counters(), pc=pc.getType(), expected_pc=preset.get("pc_type", "lu"))
+    if "mat_mumps_icntl_35" in preset:
+        # the compression was in force in the factorization itself, not only in the database
+        F = pc.getFactorMatrix()
+        out.update(blr=(F.getMumpsIcntl(35), F.getMumpsCntl(7)),
+                   expected_blr=(preset["mat_mumps_icntl_35"], preset["mat_mumps_cntl_7"]))
+    return Y[order], out
 
 
 @pytest.mark.parametrize("case", [c for c in CASES if c != "sphere-helfrich"])
@@ -88,6 +94,7 @@ def test_linear_solver_matches_lu(linear, case, shared_tmp):
     assert diff <= 1e-7 * scale, (linear, case, diff, scale)
     assert counters["linear_iterations"] > counters["newton_iterations"]   # (GMRES ran)
     assert counters["pc"] == counters["expected_pc"], counters
+    assert counters.get("blr") == counters.get("expected_blr"), counters
 
 
 def test_fieldsplit_is_refused_on_closed_surfaces(shared_tmp):
@@ -186,3 +193,18 @@ def test_schur_complement_is_definite_exactly_where_auto_takes_the_fieldsplit(mo
         assert out["S_negative_eigenvalues"] == 0 and 0.2 < lo and hi < 3.0, out
     else:
         assert out["S_negative_eigenvalues"] > 0, out
+
+
+def test_auto_compresses_the_lu_of_large_2d_problems(monkeypatch):
+    """From BLR_MIN_UNKNOWNS, 2D problems that are not the fixed rectangle get the
+    block-low-rank LU; 1D keeps the plain banded LU."""
+    import run.linear
+    from run.compose import build_problem
+    from run.linear import resolve
+    sc2 = scene({k: dict(v) for k, v in CASES["flat-small-steps"].items()})
+    sc1 = make_scene(output=dict(QUIET))
+    p2, p1 = build_problem(sc2), build_problem(sc1)
+    assert resolve(sc2, p2) == "lu"                       # (small: below the threshold)
+    monkeypatch.setattr(run.linear, "BLR_MIN_UNKNOWNS", 0)
+    assert resolve(sc2, p2) == "lu-blr"
+    assert resolve(sc1, p1) == "lu"
