@@ -29,6 +29,9 @@ from .errors import InputError, RunStopped
 
 #: matrix-free operator: rebuild the preconditioner after a linear solve with more iterations
 MF_REBUILD_ITERATIONS = 15
+#: assembled operator with a reused factorization: rebuild it after a linear solve with more
+#: (a fresh LU needs 1-5)
+LU_REBUILD_ITERATIONS = 20
 
 
 class _RankOne:
@@ -290,8 +293,12 @@ class TimeStepper:
                      or self._built_shift is None
                      or not 0.1 <= shift / self._built_shift <= 10.0)
         else:
+            # ... and when the last linear solve needed many iterations: at large steps the
+            # Jacobian changes within a Newton solve, and a factorization 4 iterations old
+            # cost 95 GMRES iterations per Newton step (100 x 100 cells, dt = 0.1)
+            its = ts.getSNES().getKSP().getIterationNumber()
             stale = (self._since >= self.reuse or failures != self._failures_seen
-                     or self._built_shift is None
+                     or self._built_shift is None or its > LU_REBUILD_ITERATIONS
                      or not 0.5 <= shift / self._built_shift <= 2.0)
         if stale:
             self._since = 0
