@@ -38,6 +38,30 @@ def run(sc: dict, out: Path, on_snapshot=None, comm=MPI.COMM_WORLD):
     return r
 
 
+def profile_process(args: list, ranks: int = 1, home=None, timeout: float = 7200) -> dict:
+    """Run ``python3 -m run.bench.profile_one ARGS`` (under mpirun with ranks > 1) in a fresh
+    process and return its PROFILE record, or {"error": the last line of stderr}."""
+    import json
+    import shutil
+    import subprocess
+    import sys
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    if home is not None:
+        env["HOME"] = home
+    cmd = [sys.executable, "-m", "run.bench.profile_one"] + list(args)
+    if ranks > 1:
+        cmd = [shutil.which("mpirun") or "mpirun", "--oversubscribe", "-n", str(ranks)] + cmd
+    try:
+        p = subprocess.run(cmd, cwd=Path(__file__).resolve().parents[2], env=env,
+                           capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"error": f"did not finish within {timeout:.0f} s"}
+    lines = [l for l in p.stdout.splitlines() if l.startswith("PROFILE ")]
+    if p.returncode != 0 or not lines:
+        return {"error": (p.stderr.strip().splitlines() or ["?"])[-1][:200]}
+    return json.loads(lines[-1][len("PROFILE "):])
+
+
 def machine() -> str:
     cpu = platform.processor() or "?"
     try:

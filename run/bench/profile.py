@@ -9,10 +9,6 @@ empty cache directory.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
@@ -21,7 +17,7 @@ import numpy as np
 from run.outdir import atomic_text
 from run.output import md_table
 
-from .common import machine
+from .common import machine, profile_process
 
 # (scene overrides, PETSc options) per solver
 SOLVERS = {
@@ -33,35 +29,17 @@ SOLVERS = {
                                     "-gf_sub_pc_type", "ilu", "-gf_ksp_rtol", "1e-10",
                                     "-gf_ksp_atol", "1e-14", "-gf_ksp_max_it", "500"]),
 }
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def one(cells: int, ranks: int, solver: str, steps: int, dt: float, home=None,
         t_end: float | None = None, timeout: float = 7200) -> dict:
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
-    if home is not None:
-        env["HOME"] = home
-    cmd = [sys.executable, "-m", "run.bench.profile_one", "--cells", str(cells), "--steps",
-           str(steps), "--dt", repr(dt)]
+    args = ["--cells", str(cells), "--steps", str(steps), "--dt", repr(dt)]
     if t_end is not None:
-        cmd += ["--t-end", repr(t_end)]
+        args += ["--t-end", repr(t_end)]
     sets, opts = SOLVERS[solver]
     for x in sets:
-        cmd += ["--set", x]
-    cmd += opts
-    if ranks > 1:
-        cmd = [shutil.which("mpirun") or "mpirun", "--oversubscribe", "-n", str(ranks)] + cmd
-    try:
-        p = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True,
-                           timeout=timeout)
-    except subprocess.TimeoutExpired:
-        return {"cells": cells, "ranks": ranks, "solver": solver,
-                "error": f"did not finish within {timeout:.0f} s"}
-    lines = [l for l in p.stdout.splitlines() if l.startswith("PROFILE ")]
-    if p.returncode != 0 or not lines:
-        return {"cells": cells, "ranks": ranks, "solver": solver, "error":
-                (p.stderr.strip().splitlines() or ["?"])[-1][:200]}
-    d = json.loads(lines[-1][len("PROFILE "):])
+        args += ["--set", x]
+    d = profile_process(args + opts, ranks, home, timeout)
     d.update(cells=cells, ranks=ranks, solver=solver)
     return d
 

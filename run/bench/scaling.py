@@ -13,10 +13,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +20,8 @@ import numpy as np
 from run.outdir import atomic_text
 from run.output import md_table
 
-from .common import machine
+from .common import machine, profile_process
 
-ROOT = Path(__file__).resolve().parents[2]
 FIXED = "flow.motion=\"none\""
 
 #: name -> (profile_one arguments without the size, size flag, sizes, sizes for plain LU)
@@ -43,19 +38,7 @@ STEPS = {"large steps (dt = 0.1)": (3, 0.1)}
 
 
 def one(args: list, ranks: int = 1, timeout: float = 3600) -> dict:
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
-    cmd = [sys.executable, "-m", "run.bench.profile_one"] + args
-    if ranks > 1:
-        cmd = [shutil.which("mpirun") or "mpirun", "--oversubscribe", "-n", str(ranks)] + cmd
-    try:
-        p = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True,
-                           timeout=timeout)
-    except subprocess.TimeoutExpired:
-        return {"error": f"did not finish within {timeout:.0f} s"}
-    lines = [l for l in p.stdout.splitlines() if l.startswith("PROFILE ")]
-    if p.returncode != 0 or not lines:
-        return {"error": (p.stderr.strip().splitlines() or ["?"])[-1][:200]}
-    return json.loads(lines[-1][len("PROFILE "):])
+    return profile_process(args, ranks, timeout=timeout)
 
 
 def exponent(rows: list) -> float:
