@@ -285,10 +285,10 @@ class TimeStepper:
         and when the shift 1/dt changed by more than a factor 2 since it was built."""
         failures = ts.getSNESFailures()
         self._since += 1
+        its = ts.getSNES().getKSP().getIterationNumber()   # of the last linear solve
         if self.matrix_free:
             # a stale preconditioner costs only GMRES iterations (one residual each): rebuild
             # when the last linear solve needed many, not on a fixed count
-            its = ts.getSNES().getKSP().getIterationNumber()
             stale = (its > MF_REBUILD_ITERATIONS or failures != self._failures_seen
                      or self._built_shift is None
                      or not 0.1 <= shift / self._built_shift <= 10.0)
@@ -296,7 +296,6 @@ class TimeStepper:
             # ... and when the last linear solve needed many iterations: at large steps the
             # Jacobian changes within a Newton solve, and a factorization 4 iterations old
             # cost 95 GMRES iterations per Newton step (100 x 100 cells, dt = 0.1)
-            its = ts.getSNES().getKSP().getIterationNumber()
             stale = (self._since >= self.reuse or failures != self._failures_seen
                      or self._built_shift is None or its > LU_REBUILD_ITERATIONS
                      or not 0.5 <= shift / self._built_shift <= 2.0)
