@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def ensure_system_python(module: str | None = None, script: str | None = None):
     """Re-execute ``-m module`` (or the script file) with the system Python when this one
     cannot import dolfinx. (Every entry point calls this first, before mpi4py is imported.)"""
-    singleton_mpi_defaults()
+    process_defaults()
     if importlib.util.find_spec("dolfinx") is not None:
         return
     target = ["-m", module] if script is None else [os.path.abspath(script)]
@@ -74,6 +74,37 @@ def _looks_like_option(a: str) -> bool:
 LAUNCHER_ENV = ("OMPI_COMM_WORLD_SIZE", "PMIX_RANK", "PMI_RANK", "PMI_SIZE", "MPI_LOCALNRANKS")
 
 
+#: the number of ranks on this node, as launchers set it (Open MPI, MPICH's hydra)
+LOCAL_SIZE_ENV = ("OMPI_COMM_WORLD_LOCAL_SIZE", "MPI_LOCALNRANKS")
+
+
+def process_defaults():
+    """Environment defaults that must be set before MPI and PETSc (and so BLAS) are loaded."""
+    singleton_mpi_defaults()
+    blas_thread_defaults()
+
+
+def blas_thread_defaults():
+    """MUMPS's dense frontal kernels run in the system BLAS; run/setup installs Debian's
+    threaded OpenBLAS for it (reference BLAS: 4.6 GFlop/s in dgemm, OpenBLAS: 71 on one thread,
+    121 on two; the LU of the 2D scene at 200 x 200 cells 5x faster, measured on Debian 12).
+    Its threads share the cores with the MPI ranks: k ranks on a node get (cores / k) threads
+    each, at least one, so that ``mpirun -n 2`` on 2 cores does not run 4 busy threads. Only a
+    default: a user's OPENBLAS_NUM_THREADS (or OMP_NUM_THREADS) wins; a singleton keeps
+    OpenBLAS's own default (all cores it may run on)."""
+    if "OPENBLAS_NUM_THREADS" in os.environ or "OMP_NUM_THREADS" in os.environ:
+        return
+    local = next((os.environ[k] for k in LOCAL_SIZE_ENV if k in os.environ), None)
+    try:
+        k = max(1, int(local)) if local is not None else 0
+    except ValueError:
+        return
+    if k == 0:
+        return
+    cores = min(len(os.sched_getaffinity(0)), os.cpu_count() or 1)
+    os.environ["OPENBLAS_NUM_THREADS"] = str(max(1, cores // k))
+
+
 def singleton_mpi_defaults():
     """A process started without mpirun is one rank on one node: Open MPI's UCX messaging
     layer (for InfiniBand networks) has nothing to do there, but probing it is half of
@@ -84,7 +115,7 @@ def singleton_mpi_defaults():
 
 
 def init_petsc(prog: str, petsc_args: list[str]):
-    singleton_mpi_defaults()
+    process_defaults()
     import petsc4py
     if not any(a.lstrip("-") == "options_left" for a in petsc_args):
         # gaugeflow reports unused options itself, in one line (run.petsc_options); PETSc

@@ -5,7 +5,15 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import petsc4py
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from run._bootstrap import process_defaults  # noqa: E402
+
+process_defaults()  # BLAS threads per rank under mpirun, before PETSc loads BLAS
+
+import petsc4py  # noqa: E402
 
 petsc4py.init(sys.argv[:1])
 
@@ -14,10 +22,6 @@ import logging  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from mpi4py import MPI  # noqa: E402
-
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 import dolfinx  # noqa: E402,F401
 

@@ -51,19 +51,24 @@ def _main(ctx, argv):
     # small SNES/TS overhead; the rest of a step is our own measurements and output
     tsstep = PETSc.Log.Event("TSStep").getPerfInfo()["time"]
     factor = PETSc.Log.Event("MatLUFactorNum").getPerfInfo()["time"]
+    # the rest of the linear solve: the symbolic factorization (ordering, once per pattern),
+    # the triangular solves (one per Krylov iteration) and GMRES's orthogonalization
+    symbolic = PETSc.Log.Event("MatLUFactorSym").getPerfInfo()["time"]
+    solves = PETSc.Log.Event("MatSolve").getPerfInfo()["time"]
     s = r.summary
     c = s.get("counters", {})
     stepping = s["wall_time_s"].get("time_stepping", float("nan"))
     asm = r.stepper.timings["assemble_F"] + r.stepper.timings["assemble_J"]
     # the slowest rank sets the pace
-    stepping, asm, tsstep, factor = (comm.allreduce(v, op=MPI.MAX)
-                                     for v in (stepping, asm, tsstep, factor))
+    stepping, asm, tsstep, factor, symbolic, solves = (
+        comm.allreduce(v, op=MPI.MAX) for v in (stepping, asm, tsstep, factor, symbolic, solves))
     ksp = tsstep - asm
     n = max(c.get("steps", 1), 1)
     out = {"status": r.status, "dofs": p.describe()["dofs"], "steps": c.get("steps"),
            "newton": c.get("newton_iterations"), "krylov": c.get("linear_iterations"),
            "stepping_s": stepping, "per_step_s": stepping / n, "assembly_s": asm,
-           "linear_solve_s": ksp, "factorization_s": factor, "other_s": stepping - tsstep,
+           "linear_solve_s": ksp, "factorization_s": factor,
+           "symbolic_s": symbolic, "triangular_solves_s": solves, "other_s": stepping - tsstep,
            "compile_s": p.compile_time, "total_s": total,
            "energy": s.get("final", {}).get("energy"), "linear": s.get("linear_solver"),
            "scene": a.scene}
