@@ -11,6 +11,7 @@ import pytest
 from mpi4py import MPI
 
 from run import _bootstrap
+from run.bench.common import loaded_blas
 
 THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS") + _bootstrap.LOCAL_SIZE_ENV
 
@@ -36,17 +37,9 @@ def test_blas_threads_are_shared_among_the_ranks_of_a_node(monkeypatch, env, cor
     assert os.environ.get("OPENBLAS_NUM_THREADS") == expected
 
 
-def _loaded_blas() -> str:
-    """Path of the libblas/libopenblas this process has mapped (through PETSc and numpy)."""
-    with open("/proc/self/maps") as f:
-        paths = {line.split()[-1] for line in f if "blas" in line and "/" in line}
-    paths = sorted(p for p in paths if "libblas" in p or "libopenblas" in p)
-    return paths[0] if paths else ""
-
-
 @pytest.mark.mpi
 def test_openblas_runs_at_most_one_thread_per_core():
-    path = os.path.realpath(_loaded_blas())
+    path = loaded_blas()
     assert path, "no BLAS library is mapped: PETSc is expected to load one"
     if "/blas/" in path and "openblas" not in path:
         pytest.fail(f"the reference BLAS ({path}) is loaded: ./run/setup installs OpenBLAS")

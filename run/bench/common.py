@@ -62,6 +62,35 @@ def profile_process(args: list, ranks: int = 1, home=None, timeout: float = 7200
     return json.loads(lines[-1][len("PROFILE "):])
 
 
+def loaded_blas() -> str:
+    """Real path of the BLAS library this process has mapped (PETSc and numpy load it)."""
+    try:
+        with open("/proc/self/maps") as fh:
+            paths = {line.split()[-1] for line in fh if "blas" in line and "/" in line}
+    except OSError:
+        return ""
+    paths = sorted(q for q in paths if "libblas" in q or "libopenblas" in q)
+    return os.path.realpath(paths[0]) if paths else ""
+
+
+def blas_threads() -> int | None:
+    """OpenBLAS's thread count in this process (None for another BLAS)."""
+    path = loaded_blas()
+    if "openblas" not in path:
+        return None
+    import ctypes
+    return int(ctypes.CDLL(path).openblas_get_num_threads())
+
+
+def blas() -> str:
+    path = loaded_blas()
+    if "openblas" in path:
+        return f"OpenBLAS ({blas_threads()} threads per rank)"
+    if "/blas/" in path:
+        return "reference BLAS"
+    return os.path.basename(path) or "?"
+
+
 def machine() -> str:
     cpu = platform.processor() or "?"
     try:
@@ -80,4 +109,4 @@ def machine() -> str:
     except (OSError, ValueError, IndexError):
         pass
     return (f"{cpu}, {os.cpu_count()} cores{mem}; Debian {v.get('debian', '?')}, "
-            f"DOLFINx {v['dolfinx']}, PETSc {v['petsc']}, Python {v['python']}")
+            f"DOLFINx {v['dolfinx']}, PETSc {v['petsc']}, Python {v['python']}, {blas()}")

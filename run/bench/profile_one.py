@@ -77,6 +77,8 @@ def _main(ctx, argv):
     out["peak_rss_mb"] = rss / 1024.0      # (kB on Linux) summed over the ranks
     # (a second busy process on a 2-core machine makes the times upper bounds: say so)
     out["load_1min"] = os.getloadavg()[0]
+    from run.bench.common import blas_threads
+    out["blas_threads"] = comm.allreduce(blas_threads() or 0, op=MPI.MAX) or None
     if comm.rank == 0:
         print("PROFILE " + json.dumps(out), flush=True)
     return 0

@@ -5,7 +5,7 @@ speed-up on 2 ranks (docs/scaling.{md,json}).
 Ladders: the flat rectangle and the sphere with a P1 field on the fixed surface (flow.motion
 = "none", y = (q | mu): the structure on which "auto" picks the fieldsplit, run.linear), at
 large steps (3 steps of dt = 0.1 from t = 0, where the Hessian dominates the mass matrix and
-an iterative solver is tested hardest). Plain LU stops where one factorization takes minutes.
+an iterative solver is tested hardest). Plain LU (MUMPS on OpenBLAS) runs the whole ladder.
 Results are written after every point, so a run cut short keeps what it measured.
 Each point is a fresh process (python3 -m run.bench.profile_one).
 """
@@ -27,9 +27,9 @@ FIXED = "flow.motion=\"none\""
 #: name -> (profile_one arguments without the size, size flag, sizes, sizes for plain LU)
 LADDERS = {
     "flat, fixed, P1": (["--scene", "flat_twist_2d", "--set", FIXED], "--cells",
-                        (50, 100, 200, 400), (50, 100, 200)),
+                        (50, 100, 200, 400), (50, 100, 200, 400)),
     "sphere, fixed, P1": (["--scene", "sphere_fo_fixed"], "--refinement",
-                          (3, 4, 5, 6), (3, 4, 5)),
+                          (3, 4, 5, 6), (3, 4, 5, 6)),
 }
 QUICK = {k: (a, f, s[:3], l[:2]) for k, (a, f, s, l) in LADDERS.items()}
 SOLVERS = {"fieldsplit-amg": ["--set", "solver.linear=\"fieldsplit-amg\""],
