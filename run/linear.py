@@ -61,7 +61,8 @@ def _lu(problem) -> dict:
 #: is then a preconditioner accurate to about this, which GMRES corrects (3 -> 3.5 Krylov
 #: iterations per Newton step on the 2D twist at 2.4 10^5 unknowns, the same energy to 3e-15)
 BLR_TOLERANCE = 1e-5
-#: from this many unknowns "auto" compresses the LU (below, the gain is under 1.3x)
+#: from this many unknowns "auto" compresses the LU in 2D (below, it does not pay: the
+#: whole moving 2D run at 6 10^4 unknowns took 129 s against 121 s for "lu")
 BLR_MIN_UNKNOWNS = 100_000
 
 
@@ -158,26 +159,29 @@ def fixed_field_only(problem) -> bool:
     return set(problem.names) == {"q", "mu"} and problem.surface.tdim == 2
 
 
-#: below this many unknowns "auto" keeps LU: on the fixed sphere at refinement 4 (15372) the
-#: whole shipped run took 66 s with the fieldsplit and 60 s with the reused LU (the Jacobian
-#: assembly, at every Newton iteration for the fieldsplit, dominates there); at 4 10^4 on the
-#: flat rectangle one solve costs 0.3 s against 1.5 s for LU (docs/solvers.md)
-AUTO_MIN_UNKNOWNS = 30_000
+#: below this many unknowns times ranks "auto" keeps LU (docs/scaling.md, fixed flat
+#: rectangle, dt = 0.1). One MUMPS rank already runs its dense kernels on every core
+#: (OpenBLAS threads), so LU gains nothing from a second rank (0.94x at 6.4 10^5) while the
+#: fieldsplit gains 1.6x. One rank: LU 4.44 s/step against 4.58 at 1.6 10^5 unknowns, 23.3
+#: against 17.5 at 6.4 10^5 (and 5.8 against 3.2 kB per unknown); two ranks at 1.6 10^5: LU
+#: 4.03 against 2.91.
+AUTO_MIN_UNKNOWNS = 300_000
 
 
 def fieldsplit_wins(problem) -> bool:
     """Where "auto" takes the fieldsplit: fixed_field_only on the flat rectangle (m = 2), with
-    P1 elements, from AUTO_MIN_UNKNOWNS unknowns. On the fixed sphere the Schur approximation
+    P1 elements, from AUTO_MIN_UNKNOWNS / ranks unknowns. On the fixed sphere the Schur approximation
     holds (14-15 GMRES iterations with an exact solve of Sp at refinements 3-5) but the AMG
     cycle on Sp degrades, 15, 20, 36 iterations at refinements 3, 4, 5 (BoomerAMG, also nodal,
     and GAMG alike): the stiff part of Sp acts on the tangential components only, and its
     near-kernel, normal fields f n_h with any f, is not smooth in the Cartesian components AMG
-    coarsens. There the fieldsplit is opt-in. With P2 the
+    coarsens. There the fieldsplit is opt-in (and LU is 5x faster at 2.5 10^5 unknowns, growing
+    like N^1.11, docs/scaling.md). With P2 the
     Schur approximation still holds (8-17 GMRES iterations with an exact solve of it) but one
     BoomerAMG cycle on it does not: 28-52 iterations on the flat rectangle, and no
     convergence in 400 on the fixed sphere at refinement 4 with dt = 0.1."""
     return (fixed_field_only(problem) and problem.degree == 1 and problem.m == 2
-            and problem.describe()["dofs"] >= AUTO_MIN_UNKNOWNS)
+            and problem.describe()["dofs"] * problem.comm.size >= AUTO_MIN_UNKNOWNS)
 
 
 def linear_solver(scene) -> str:
@@ -201,12 +205,11 @@ def linear_solver(scene) -> str:
 
 def resolve(scene, problem) -> str:
     """The linear solver a run uses: "auto" is "fieldsplit-amg" for a P1 field on the fixed
-    flat rectangle with at least AUTO_MIN_UNKNOWNS unknowns, "lu-blr" for other 2D problems
-    from BLR_MIN_UNKNOWNS (3.6x faster per step than "lu" on the moving 2D twist at 2.4 10^5
-    unknowns), and "lu" below (fieldsplit_wins: there it wins at every
-    step size, 8x at 1.6 10^5 unknowns)
-    and "lu" otherwise (with surface motion the fieldsplit loses at the large steps of
-    adaptive runs, and in 1D the banded LU costs O(N) already)."""
+    flat rectangle from AUTO_MIN_UNKNOWNS / ranks unknowns (fieldsplit_wins), "lu-blr" for
+    other 2D problems from BLR_MIN_UNKNOWNS (on the moving 2D twist at 2.4 10^5 unknowns
+    1.16x faster per step than "lu", 4.66 against 5.40 s, and 21 % less memory), and "lu"
+    otherwise (with surface motion the fieldsplit loses at the large steps of adaptive runs,
+    and in 1D the banded LU costs O(N) already)."""
     name = linear_solver(scene)
     if name != "auto":
         return name

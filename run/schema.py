@@ -307,8 +307,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                       "(GMRES + Schur fieldsplit of the algebraic and differential blocks with "
                       "algebraic multigrid: O(N) per iteration; robust for a field on a fixed "
                       "surface, and with surface motion only at small steps); auto: "
-                      "fieldsplit-amg for a P1 field on the fixed flat rectangle from 3e4 "
-                      "unknowns, else lu-blr in 2D from 1e5 unknowns, else lu",
+                      "fieldsplit-amg for a P1 field on the fixed flat rectangle from 3e5 "
+                      "unknowns (divided by the number of ranks), else lu-blr in 2D from 1e5 "
+                      "unknowns, else lu",
                       _one_of(["auto", "lu", "lu-blr", "fieldsplit-amg"])),
         "preconditioner": Key(str, "auto", "what the reused preconditioner is built from: "
                               "\"exact\" (the Jacobian) or \"geometry-frozen\" (the Jacobian with "

@@ -155,6 +155,20 @@ def test_auto_keeps_lu_on_small_meshes():
     assert resolve(sc, p) == "lu"
 
 
+@pytest.mark.parametrize("margin, expected", [(0, "fieldsplit-amg"), (1, "lu")])
+def test_auto_fieldsplit_threshold_counts_unknowns_times_ranks(monkeypatch, margin, expected):
+    """(one MUMPS rank already uses every core through BLAS threads; the fieldsplit gains
+    from ranks: the threshold is on unknowns x ranks, exactly)"""
+    import run.linear
+    from run.compose import build_problem
+    sections = {k: dict(v) for k, v in CASES["flat-fixed-large-steps"].items()}
+    sc = scene(sections)
+    p = build_problem(sc)
+    monkeypatch.setattr(run.linear, "AUTO_MIN_UNKNOWNS",
+                        p.describe()["dofs"] * MPI.COMM_WORLD.size + margin)
+    assert run.linear.resolve(sc, p) == expected
+
+
 def test_auto_keeps_lu_in_1d(monkeypatch):
     """(the banded LU of the 1D reduction is O(N) already)"""
     import run.linear

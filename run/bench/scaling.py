@@ -113,8 +113,9 @@ def report(out: dict) -> str:
              "is `python3 -m run.bench.profile_one --scene S --cells N | --refinement L --steps 3 "
              "--dt DT --set solver.linear=...` in a fresh process (LU: plain MUMPS LU every "
              "Newton iteration). Fixed surfaces (flow.motion = \"none\"): y = (q | mu). \"load\" is "
-             "the 1-minute load average at the end of the point (above 1 on 2 cores: another "
-             "process ran, the time is an upper bound).", ""]
+             "the 1-minute load average at the end of the point: a single rank runs MUMPS's "
+             "BLAS on all cores, so up to the number of cores it is the point itself; above, "
+             "another process ran and the time is an upper bound.", ""]
     head = ["ladder", "steps", "solver", "size", "unknowns", "s/step", "linear solve s",
             "newton", "krylov/newton", "peak MB", "kB/unknown", "load"]
     body = []
