@@ -179,6 +179,14 @@ class OutputFolder:
                     watched, "was removed or replaced by another program (is another run "
                     "writing into the same folder?)", lost=True)
 
+    def settle(self):
+        """``rm -r`` removes a folder's files before the folder: a check between the two sees
+        only energy.csv gone. If the folder is gone too by the time the run stops, the
+        failure is the lost folder's."""
+        if (self.rank == 0 and self.failure is not None and self.failure.lost
+                and not self.path.is_dir()):
+            self.failure = OutputFailure(self.path, FOLDER_REMOVED, lost=True)
+
     def recreate(self) -> bool:
         """Make the folder again (after it disappeared), to write what was computed."""
         try:

@@ -603,6 +603,27 @@ def test_output_folder_that_disappears(tmp_path):
     readable(cwd / "out")
 
 
+@pytest.mark.parametrize("remove_folder, words", [(True, "disappeared"), (False, "replaced")])
+def test_folder_removed_file_by_file_is_named_as_the_lost_folder(tmp_path, remove_folder, words):
+    """rm -r deletes energy.csv before the folder: a check in between sees the file gone; by the
+    time the run stops (settle) the failure must be the folder's, unless the folder is still
+    there (then another program removed or replaced the file). Deterministic: no run."""
+    from run.outdir import OutputFolder
+    out = tmp_path / "out"
+    out.mkdir()
+    log = out / "energy.csv"
+    log.write_text("t,energy\n")
+    folder = OutputFolder(out)
+    with open(log) as fh:
+        log.unlink()                       # the first half of rm -r
+        folder.check(log, fh.fileno())
+        assert folder.failure is not None and "replaced" in folder.failure.describe()
+        if remove_folder:
+            out.rmdir()                    # the second half
+        folder.settle()
+    assert words in folder.failure.describe()
+
+
 def test_energy_log_replaced_by_another_program(tmp_path):
     """A second run (or anything else) replacing energy.csv is named as such, not as a lost
     folder, and the run's own rows are written again in full."""
