@@ -17,6 +17,7 @@ from __future__ import annotations
 import errno
 import fnmatch
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -179,12 +180,18 @@ class OutputFolder:
                     watched, "was removed or replaced by another program (is another run "
                     "writing into the same folder?)", lost=True)
 
-    def settle(self):
+    def settle(self, wait: float = 0.25):
         """``rm -r`` removes a folder's files before the folder: a check between the two sees
-        only energy.csv gone. If the folder is gone too by the time the run stops, the
-        failure is the lost folder's."""
-        if (self.rank == 0 and self.failure is not None and self.failure.lost
-                and not self.path.is_dir()):
+        only energy.csv gone. When the run stops with a watched file missing (removed, not
+        replaced) while the folder is still there, look again for up to ``wait`` seconds: if
+        the folder goes too, the failure is the lost folder's."""
+        f = self.failure
+        if self.rank != 0 or f is None or not f.lost or f.reason == FOLDER_REMOVED:
+            return
+        deadline = time.monotonic() + wait
+        while self.path.is_dir() and not f.path.exists() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if not self.path.is_dir():
             self.failure = OutputFailure(self.path, FOLDER_REMOVED, lost=True)
 
     def recreate(self) -> bool:

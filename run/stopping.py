@@ -56,6 +56,8 @@ class Stopping:
         if sig:
             raise self._signal_stop(sig)
         if failed:
+            if self.rank == 0:
+                self.folder.settle()   # (a folder half-way through rm -r: name the folder)
             msg = self.comm.bcast(self.folder.failure.describe() if self.rank == 0 else None,
                                   root=0)
             t = self.last_row["t"] if self.last_row else 0.0
