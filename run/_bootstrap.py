@@ -95,11 +95,11 @@ def blas_thread_defaults():
     if "OPENBLAS_NUM_THREADS" in os.environ or "OMP_NUM_THREADS" in os.environ:
         return
     local = next((os.environ[k] for k in LOCAL_SIZE_ENV if k in os.environ), None)
-    try:
-        k = max(1, int(local)) if local is not None else 0
-    except ValueError:
+    if local is None:
         return
-    if k == 0:
+    try:
+        k = max(1, int(local))
+    except ValueError:
         return
     cores = min(len(os.sched_getaffinity(0)), os.cpu_count() or 1)
     os.environ["OPENBLAS_NUM_THREADS"] = str(max(1, cores // k))

@@ -73,7 +73,6 @@ class Stopping:
             self.log.check()
             self.log.close()
         folder = self.folder
-        folder.settle()
         lost = self.rank == 0 and folder.failure is not None and folder.failure.lost
         if lost and folder.recreate():
             # the folder disappeared during the run: write what was computed again

@@ -42,17 +42,17 @@ def profile_process(args: list, ranks: int = 1, home=None, timeout: float = 7200
     """Run ``python3 -m run.bench.profile_one ARGS`` (under mpirun with ranks > 1) in a fresh
     process and return its PROFILE record, or {"error": the last line of stderr}."""
     import json
-    import shutil
     import subprocess
     import sys
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    root = Path(__file__).resolve().parents[2]
+    env = dict(os.environ)
     if home is not None:
         env["HOME"] = home
     cmd = [sys.executable, "-m", "run.bench.profile_one"] + list(args)
     if ranks > 1:
-        cmd = [shutil.which("mpirun") or "mpirun", "--oversubscribe", "-n", str(ranks)] + cmd
+        cmd = [str(root / "run" / "mpi"), str(ranks)] + cmd   # (mpirun with this machine's flags)
     try:
-        p = subprocess.run(cmd, cwd=Path(__file__).resolve().parents[2], env=env,
+        p = subprocess.run(cmd, cwd=root, env=env,
                            capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
         return {"error": f"did not finish within {timeout:.0f} s"}
@@ -73,9 +73,9 @@ def loaded_blas() -> str:
     return os.path.realpath(paths[0]) if paths else ""
 
 
-def blas_threads() -> int | None:
+def blas_threads(path: str | None = None) -> int | None:
     """OpenBLAS's thread count in this process (None for another BLAS)."""
-    path = loaded_blas()
+    path = loaded_blas() if path is None else path
     if "openblas" not in path:
         return None
     import ctypes
@@ -85,7 +85,7 @@ def blas_threads() -> int | None:
 def blas() -> str:
     path = loaded_blas()
     if "openblas" in path:
-        return f"OpenBLAS ({blas_threads()} threads per rank)"
+        return f"OpenBLAS ({blas_threads(path)} threads per rank)"
     if "/blas/" in path:
         return "reference BLAS"
     return os.path.basename(path) or "?"
