@@ -19,22 +19,21 @@ from run.output import md_table
 
 from .common import machine, profile_process
 
+DIRECT = "direct (LU every Newton iteration)"
+DEFAULT = "default (GMRES + LU reused 5x)"
+ILU = "iterative (GMRES + ILU(0))"
+
 # (scene overrides, PETSc options) per solver
 # (the baseline and ILU pin solver.linear = "lu": "auto" would compress the factorization
 # from 10^5 unknowns, or leave unused MUMPS options under ILU)
 SOLVERS = {
-    "direct (LU every Newton iteration)": (["solver.reuse_preconditioner=1",
-                                            "solver.linear=\"lu\""], []),
-    "default (GMRES + LU reused 5x)": ([], []),
+    DIRECT: (["solver.reuse_preconditioner=1", "solver.linear=\"lu\""], []),
+    DEFAULT: ([], []),
     "fieldsplit-amg (Schur fieldsplit, AMG)": (["solver.linear=fieldsplit-amg"], []),
-    "iterative (GMRES + ILU(0))": (["solver.reuse_preconditioner=1", "solver.linear=\"lu\""],
-                                   ["-gf_ksp_type", "gmres", "-gf_pc_type", "bjacobi",
-                                    "-gf_sub_pc_type", "ilu", "-gf_ksp_rtol", "1e-10",
-                                    "-gf_ksp_atol", "1e-14", "-gf_ksp_max_it", "500"]),
+    ILU: (["solver.reuse_preconditioner=1", "solver.linear=\"lu\""],
+          ["-gf_ksp_type", "gmres", "-gf_pc_type", "bjacobi", "-gf_sub_pc_type", "ilu",
+           "-gf_ksp_rtol", "1e-10", "-gf_ksp_atol", "1e-14", "-gf_ksp_max_it", "500"]),
 }
-
-
-DEFAULT = "default (GMRES + LU reused 5x)"
 
 
 def one(cells: int, ranks: int, solver: str, steps: int, dt: float, home=None,
@@ -59,7 +58,7 @@ def main(quick: bool, docs: Path, work: Path, echo=print):
     rows = []
     with tempfile.TemporaryDirectory() as cold:
         echo("  cold form compilation (empty cache)")
-        c = one(sizes[0], 1, "default (GMRES + LU reused 5x)", 1, dt, home=cold)
+        c = one(sizes[0], 1, DEFAULT, 1, dt, home=cold)
     compile_cold = c.get("compile_s")
     for N in sizes:
         for solver in SOLVERS:
@@ -99,7 +98,7 @@ def write(rows, whole, compile_cold, docs: Path, quick: bool, steps: int, dt: fl
                                                  "other_s", "compile_s")}
     def base(r):
         """plain LU's time per step at the same size and ranks: the baseline of this command"""
-        b = [x for x in rows if x.get("solver") == "direct (LU every Newton iteration)"
+        b = [x for x in rows if x.get("solver") == DIRECT
              and x.get("cells") == r["cells"] and x.get("ranks") == r["ranks"]
              and "error" not in x]
         return b[0]["per_step_s"] / r["per_step_s"] if b else None
@@ -192,7 +191,7 @@ def decision(rows, whole) -> str:
         r = [x for x in rows if x.get("solver") == solver and x.get("cells") == cells
              and x.get("ranks") == ranks and "error" not in x]
         return r[0]["per_step_s"] if r else float("nan")
-    d, l, i = ("direct (LU every Newton iteration)", DEFAULT, "iterative (GMRES + ILU(0))")
+    d, l, i = DIRECT, DEFAULT, ILU
     big = max(r["cells"] for r in rows if r.get("solver") == d)
     w = {r["solver"]: r for r in whole}
     ok = {k: ("error" not in r and r.get("status") == "completed") for k, r in w.items()}
