@@ -10,8 +10,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from run._bootstrap import ensure_system_python, init_petsc, split_petsc_args
-from run import cli
+from run.process.bootstrap import ensure_system_python, init_petsc, split_petsc_args
+from run.process import cli
 
 OUR_OPTIONS = {"--set", "--out"}
 
@@ -32,11 +32,11 @@ def parser():
 def start_petsc(prog: str, petsc_args: list[str]):
     """PETSc and dolfinx, signal handlers, and the check that every command-line option is
     one something will read."""
-    from run import signals
-    from run.errors import InputError
+    from run.process import signals
+    from run.process.errors import InputError
     init_petsc(prog, petsc_args)
     signals.install()
-    from run import petsc_options
+    from run.process import petsc_options
     bad = petsc_options.unprefixed_leftovers()
     if bad:
         raise InputError(f"unknown option {bad[0]}")
@@ -50,7 +50,7 @@ def _main(ctx, argv):
     out = Path(args.out) if args.out else Path("results") / Path(args.scene).stem
     start_petsc("gaugeflow", petsc)
     from mpi4py import MPI
-    from run.evolve import Run
+    from run.driver.run import Run
     ctx.comm = MPI.COMM_WORLD
     run = Run(sc, out, ctx.comm, scene_path=args.scene, overwrite=args.overwrite)
     try:

@@ -33,20 +33,20 @@ from forms.energies import (Energy, EnergyTerm, TERMS, make_term,  # noqa: F401
                             register_term)
 from forms.fields import KINDS                                    # noqa: F401
 from gauges import FAMILIES, pairs                                 # noqa: F401
-from .verify import (gauge_identity, residual_jacobian_remainders, short_run,  # noqa: F401
+from run.verify import (gauge_identity, residual_jacobian_remainders, short_run,  # noqa: F401
                      taylor_rate, taylor_remainders)
 
 
 def load_scene(path, overrides=()):
-    from . import scene
+    from run import scene
     return scene.load(path, list(overrides))
 
 
 def main(argv=None, prog: str | None = None):
     """Run a scene exactly as ``python3 -m run`` does (exit codes, one-line errors, output
     folder rules) and exit with its code; call it at the end of an extension script."""
-    from . import cli
-    from .__main__ import main as run_main
+    from run.process import cli
+    from run.__main__ import main as run_main
     if prog is not None:
         import os
         sys.argv[0] = os.path.basename(prog)
@@ -54,7 +54,7 @@ def main(argv=None, prog: str | None = None):
 
 
 def surfaces():
-    from .surfaces import SURFACES
+    from run.surfaces import SURFACES
     return SURFACES
 
 

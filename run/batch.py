@@ -37,15 +37,15 @@ import re
 import sys
 from pathlib import Path
 
-from run._bootstrap import ensure_system_python, split_petsc_args
-from run import cli
+from run.process.bootstrap import ensure_system_python, split_petsc_args
+from run.process import cli
 
 MAX_MEMBERS = 10_000
 NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+=-]{0,99}$")
 
 
 def _flatten(d: dict, prefix: str = "", depth: int = 0) -> dict:
-    from run.errors import InputError
+    from run.process.errors import InputError
     if depth > 3:
         raise InputError(f"sweep: [{prefix}] is nested too deeply (keys are section.name)")
     out = {}
@@ -59,7 +59,7 @@ def _flatten(d: dict, prefix: str = "", depth: int = 0) -> dict:
 
 
 def _slug(key: str, v) -> str:
-    from run.tomltext import toml_value
+    from run.scene.tomltext import toml_value
     name = key.split(".")[-1]
     text = "x".join(str(x) for x in v) if isinstance(v, list) else \
         (toml_value(v) if isinstance(v, bool) else str(v))
@@ -71,8 +71,8 @@ def _slug(key: str, v) -> str:
 
 
 def _table(data, key, path) -> dict:
-    from run.errors import InputError
-    from run.tomltext import show
+    from run.process.errors import InputError
+    from run.scene.tomltext import show
     v = data.get(key, {})
     if not isinstance(v, dict):
         raise InputError(f"sweep {path}: {key} = {show(v)} must be a table of "
@@ -83,8 +83,8 @@ def _table(data, key, path) -> dict:
 def load_sweep(path: Path):
     """(scene path, common overrides, [(member name, overrides)]); raises InputError."""
     from run import scene as scene_mod
-    from run.errors import InputError
-    from run.tomltext import show, toml_value
+    from run.process.errors import InputError
+    from run.scene.tomltext import show, toml_value
     path = Path(path)
     data = scene_mod.parse_toml(scene_mod.read_text(path, "sweep"), path, "sweep")
     unknown = set(data) - {"scene", "set", "vary", "description", "member"}
@@ -132,7 +132,7 @@ def load_sweep(path: Path):
 def check_members(path, scene_path, common, members, extra) -> list[dict]:
     """Every member's validated scene, before anything runs; a bad one is a bad sweep."""
     from run import scene as scene_mod
-    from run.errors import InputError
+    from run.process.errors import InputError
     scenes = []
     for name, overrides in members:
         try:
@@ -145,17 +145,17 @@ def check_members(path, scene_path, common, members, extra) -> list[dict]:
 def member_dir(out: Path, name: str) -> Path:
     d = out / name
     if d.resolve().parent != out.resolve() or not NAME.match(name):
-        from run.errors import InputError
+        from run.process.errors import InputError
         raise InputError(f"member name {name!r} would leave the batch folder {out}")
     return d
 
 
 def run_members(scene_path, scenes, members, out: Path, comm, echo=print):
     """Run every member; returns a list of result dicts (one per member)."""
-    from run import signals
-    from run.cli import crash_log, Context
-    from run.errors import InputError, RunStopped
-    from run.evolve import Run
+    from run.process import signals
+    from run.process.cli import crash_log, Context
+    from run.process.errors import InputError, RunStopped
+    from run.driver.run import Run
 
     results = []
     stop_signal = None
@@ -202,9 +202,9 @@ def run_members(scene_path, scenes, members, out: Path, comm, echo=print):
 
 
 def write_report(results, out: Path, title: str):
-    from run import plots
+    from run.output import plots
     from run.outdir import atomic_text
-    from run.output import md_table, read_energy_csv, snapshot_energies
+    from run.output.formats import md_table, read_energy_csv, snapshot_energies
     times = sorted({t for r in results if r.get("summary")
                     for t in snapshot_energies(r["summary"])})
     cols = ["member", "status"] + [f"E(t={t:g})" for t in times] + [
@@ -263,7 +263,8 @@ def _main(ctx, argv):
     from run.__main__ import start_petsc
     start_petsc("gaugeflow-batch", petsc)
     from mpi4py import MPI
-    from run import outdir, signals
+    from run import outdir
+    from run.process import signals
     ctx.comm = comm = MPI.COMM_WORLD
     outdir.prepare(out, comm, a.overwrite, outdir.BATCH_FILES, subruns=True)
     ctx.out = out

@@ -7,13 +7,13 @@ import json
 import sys
 from pathlib import Path
 
-from run._bootstrap import ensure_system_python
+from run.process.bootstrap import ensure_system_python
 from run.outdir import atomic_text
 
 
 def load(run_dir: Path):
-    from run.errors import InputError
-    from run.output import read_energy_csv
+    from run.process.errors import InputError
+    from run.output.formats import read_energy_csv
     try:
         s = json.loads((run_dir / "summary.json").read_text())
         if not isinstance(s, dict) or "scene" not in s:
@@ -31,7 +31,7 @@ def label(s):
 
 
 def table(runs) -> str:
-    from run.output import md_table, snapshot_energies
+    from run.output.formats import md_table, snapshot_energies
     times = sorted({t for s, _ in runs for t in snapshot_energies(s)})
     head = ["model", "status"] + [f"E(t={t:g})" for t in times] + \
         ["f1 range", "f2 range", "steps", "compile [s]", "stepping [s]"]
@@ -51,13 +51,14 @@ def table(runs) -> str:
 
 
 def _main(ctx, argv):
-    from run import cli
+    from run.process import cli
     ap = cli.ArgumentParser(prog="python3 -m run.compare")
     ap.add_argument("runs", nargs="+", help="run output folders")
     ap.add_argument("--out", default=".", help="where energies.png and compare.md go")
     a = ap.parse_args(argv)
     from mpi4py import MPI
-    from run import outdir, plots
+    from run import outdir
+    from run.output import plots
     runs = [load(Path(r)) for r in a.runs]
     out = outdir.prepare(Path(a.out), MPI.COMM_SELF, overwrite=True, patterns=())
     ctx.out = out
@@ -71,7 +72,7 @@ def _main(ctx, argv):
 
 
 def main(argv=None):
-    from run import cli
+    from run.process import cli
     script = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
     return cli.guarded(lambda ctx: _main(ctx, argv), script=script)
@@ -79,5 +80,5 @@ def main(argv=None):
 
 if __name__ == "__main__":
     ensure_system_python("run.compare")
-    from run import cli
+    from run.process import cli
     cli.exit_after(main())

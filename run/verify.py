@@ -23,7 +23,8 @@ import numpy as np
 
 
 def _surface(kind: str, comm, level=1):
-    from . import scene as scene_mod, surfaces
+    from run import scene as scene_mod
+    from run import surfaces
     if kind == "square":
         return _Square(comm)
     if kind == "flat":
@@ -48,7 +49,7 @@ class _Square:
         self.chart = Chart(J=ufl.Jacobian(self.mesh), m=2)
 
     def interpolate(self, f, fn):
-        from . import compat
+        from run.process import compat
         V = f.function_space
         bs = V.dofmap.index_map_bs
         x = compat.dof_coordinates(V)[:, :2]
@@ -62,7 +63,7 @@ def generic_state(surface, field_kind: str, degree: int = 1, seed: int = 11):
     dolfinx Functions; nh and H only on curved surfaces) and a random direction per block."""
     from dolfinx import fem
     from forms.fields import KINDS
-    from . import compat
+    from run.process import compat
     mesh, m = surface.mesh, surface.chart.m
     kind = KINDS[field_kind]
     k = kind.size(m)
@@ -94,7 +95,7 @@ def generic_state(surface, field_kind: str, degree: int = 1, seed: int = 11):
                                                       -P[:, 0] ** 2])).reshape(-1)
         f["nh"].x.array[:] = (nrm * (1 + 0.02 * P[:, [0]])).reshape(-1)
         f["H"].x.array[:] = (-2 * nrm + 0.1 * rng.standard_normal(P.shape)).reshape(-1)
-        from . import compat
+        from run.process import compat
         Pk = compat.dof_coordinates(Vk)[:, :3]
         base = np.column_stack([1 + 0 * Pk[:, 0], 0.3 * Pk[:, 2], 0.8 * Pk[:, 0],
                                 0.5 * Pk[:, 1], -0.4 * Pk[:, 2] * Pk[:, 0]] * 2)[:, :k]
@@ -109,7 +110,7 @@ def generic_state(surface, field_kind: str, degree: int = 1, seed: int = 11):
 
 def _assemble(form, comm):
     from dolfinx import fem
-    from . import compat
+    from run.process import compat
     return comm.allreduce(fem.assemble_scalar(compat.compile_form(form)))
 
 
@@ -142,7 +143,7 @@ def taylor_remainders(term, block: str = "q", field_kind: str = "vector",
     base = f[block].x.array.copy()
     first, second = [], []
     from dolfinx import fem
-    from . import compat
+    from run.process import compat
     Ef = compat.compile_form(E)
     for k in range(levels):
         h = h0 / 2 ** k
@@ -244,8 +245,8 @@ def short_run(scene, overrides=(), steps: int = 5, comm=None, out=None) -> dict:
     off, in a temporary folder; returns {"rows": energy.csv rows, "law": the run's energy-law
     check (worst_rate_mismatch, energy_balance_error), "status", "problem"}."""
     from mpi4py import MPI
-    from . import scene as scene_mod
-    from .evolve import Run
+    from run import scene as scene_mod
+    from run.driver.run import Run
     comm = comm or MPI.COMM_WORLD
     sc = scene if isinstance(scene, dict) else scene_mod.load(scene, list(overrides))
     sc = scene_mod.validate(_with(sc, {"limits": {"max_steps": steps},
@@ -287,7 +288,7 @@ def residual_jacobian_remainders(problem, hs, shift: float = 7.0, seed: int | No
     from petsc4py import PETSc
     from dolfinx import fem
     import dolfinx.fem.petsc as fem_petsc
-    from . import compat
+    from run.process import compat
     p = problem
     rng = np.random.default_rng(1 + MPI.COMM_WORLD.rank if seed is None else seed)
     p.ydot.x.array[:] = 0.3 * rng.standard_normal(p.ydot.x.array.size)

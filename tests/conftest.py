@@ -9,7 +9,7 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from run._bootstrap import process_defaults  # noqa: E402
+from run.process.bootstrap import process_defaults  # noqa: E402
 
 process_defaults()  # BLAS threads per rank under mpirun, before PETSc loads BLAS
 

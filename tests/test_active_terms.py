@@ -13,9 +13,9 @@ import dolfinx.fem.petsc as fem_petsc
 from petsc4py import PETSc
 
 from gauges.vector import GAUGES, TIME_DERIVATIVES
-from run import compat
-from run.compose import build_problem, set_initial_state
-from run.evolve import Run
+from run.process import compat
+from run.problem.compose import build_problem, set_initial_state
+from run.driver.run import Run
 
 from conftest import make_scene
 

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from run.__main__ import main
-from run.errors import RunStopped
-from run.output import read_energy_csv
+from run.process.errors import RunStopped
+from run.output.formats import read_energy_csv
 
 from conftest import ROOT
 
@@ -118,7 +118,7 @@ def test_repeated_solver_failure_stops_cleanly(capsys, tmp_path):
 
 
 def test_nan_in_state_is_detected(tmp_path):
-    from run.compose import build_problem, set_initial_state
+    from run.problem.compose import build_problem, set_initial_state
     from conftest import make_scene
     sc = make_scene()
     p = build_problem(sc)

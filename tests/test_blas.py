@@ -10,7 +10,7 @@ import os
 import pytest
 from mpi4py import MPI
 
-from run import _bootstrap
+from run.process import bootstrap as _bootstrap
 from run.bench.common import loaded_blas
 
 THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS") + _bootstrap.LOCAL_SIZE_ENV

@@ -15,7 +15,7 @@ from dolfinx import fem
 
 from forms.energies import DoubleWell, FrankOseenElastic
 from forms.geometry import SurfaceGeometry
-from run import compat
+from run.process import compat
 
 from test_gauges import state
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from run.bench.accuracy import Case, Config, reference, scaled, schedule_overrides
-from run.schemes import SCHEMES
+from run.solvers.schemes import SCHEMES
 
 from conftest import rates
 

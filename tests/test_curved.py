@@ -24,10 +24,12 @@ import dolfinx.fem.petsc as fem_petsc
 
 from forms.auxiliary import MeanCurvatureVector, ProjectedNormal
 from forms.geometry import SurfaceGeometry
-from run import compat, scene as scene_mod, surfaces
-from run.compose import build_energy, build_model, unknowns_per_node
-from run.errors import InputError
-from run.evolve import Run
+from run.process import compat
+from run import scene as scene_mod
+from run import surfaces
+from run.problem.compose import build_energy, build_model, unknowns_per_node
+from run.process.errors import InputError
+from run.driver.run import Run
 
 QUIET = {"times": [], "vtk": False, "plots": False, "progress": 1e9}
 
@@ -340,9 +342,9 @@ def test_residual_jacobian_taylor_curved(case):
                 "solver": {"jacobian": "assembled"}}
     for sec, table in TAYLOR_CASES[case].items():
         sections.setdefault(sec, {}).update(table)
-    from run.compose import build_problem, set_initial_state
-    from run.schemes import SCHEMES
-    from run.stepper import TimeStepper
+    from run.problem.compose import build_problem, set_initial_state
+    from run.solvers.schemes import SCHEMES
+    from run.solvers.stepper import TimeStepper
     sc = curved_scene(**sections)
     p = build_problem(sc)
     set_initial_state(p, sc)
@@ -443,7 +445,8 @@ def test_consistent_pairs_dissipate_on_a_moving_sphere(gauge, shared_tmp):
 def test_defects_of_a_known_field_are_found_where_they_are():
     """q = P d (d a fixed direction) vanishes exactly at +-d with index +1 each; on a torus
     the total index of any field is 0 (Poincare-Hopf)."""
-    from run import defects, meshes
+    from run.output import defects
+    from run.surfaces import meshes
     p, c = meshes.sphere(1.0, 3, 1)
     n = p / np.linalg.norm(p, axis=1)[:, None]
     rng = np.random.default_rng(3)
@@ -592,7 +595,7 @@ def test_helfrich_variation_matches_f_H_on_a_torus(degree, normal_rate, tangenti
     with c = cos(tube angle). For W = phi n the relative error, for a tangential W (not a
     symmetry) the value relative to the normal one, go to zero; measured P1: 0.29, 0.063,
     0.015 and 7e-3, 1e-3, 2e-4; P2: 3e-3, 2e-4, 1.7e-5 and 7e-4, 6e-5, 4e-6."""
-    from run.compose import build_problem, set_initial_state
+    from run.problem.compose import build_problem, set_initial_state
     R, r = 2.0, 1.0
     a = np.array([0.3, 0.5, 0.8])
     err_n, err_t, h = [], [], []
@@ -742,7 +745,7 @@ def test_fo_variation_tangential_part_matches_FOModel_tangential(kind, degree, g
     the right-hand side built from the discrete q and mu, for a smooth non-symmetric q and W:
     measured relative differences P2 sphere 6.8e-3, 5.0e-4, 3.3e-5 (material), P1 sphere
     0.36, 0.084, 0.020, P1 ellipsoid 0.33, 0.13, 0.036."""
-    from run.compose import build_problem, set_initial_state
+    from run.problem.compose import build_problem, set_initial_state
     keys = {"radius": 1.0} if kind == "sphere" else {"axes": [1.0, 1.0, 1.6]}
     scale = np.array([1.0, 1.0, 1.0]) if kind == "sphere" else np.array([1.0, 1.0, 1.6 ** 2])
     a = np.array([0.3, -0.5, 0.8])

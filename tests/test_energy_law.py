@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from gauges.vector import GAUGES, TIME_DERIVATIVES
-from run.evolve import Run
+from run.driver.run import Run
 
 from conftest import make_scene, rates
 

@@ -23,7 +23,8 @@ from dolfinx import fem
 from forms.energies import DoubleWell, FrankOseenElastic
 from forms.geometry import SurfaceGeometry
 from gauges.vector import GAUGES, TIME_DERIVATIVES, rate_mismatch_operator
-from run import compat, surfaces
+from run.process import compat
+from run import surfaces
 
 pytestmark = pytest.mark.mpi
 

@@ -8,7 +8,8 @@ from mpi4py import MPI
 from dolfinx import fem
 
 from forms.geometry import SurfaceGeometry
-from run import compat, surfaces
+from run.process import compat
+from run import surfaces
 
 from conftest import rates
 

@@ -12,10 +12,10 @@ import pytest
 from mpi4py import MPI
 
 from run import scene as scene_mod
-from run.errors import InputError
-from run.evolve import Run
-from run import compat
-from run.linear import LINEAR, block_index_sets, split_fields
+from run.process.errors import InputError
+from run.driver.run import Run
+from run.process import compat
+from run.solvers.linear import LINEAR, block_index_sets, split_fields
 
 from conftest import make_scene
 
@@ -103,7 +103,7 @@ def test_fieldsplit_is_refused_on_closed_surfaces(shared_tmp):
 
 
 def _problem(case):
-    from run.compose import build_problem
+    from run.problem.compose import build_problem
     return build_problem(scene({k: dict(v) for k, v in CASES[case].items()}))
 
 
@@ -133,21 +133,21 @@ def test_fieldsplit_separates_algebraic_blocks():
 def test_auto_picks_the_fieldsplit_on_the_fixed_p1_rectangle_only(case, motion, degree, expected,
                                                              monkeypatch):
     import run.linear
-    from run.linear import resolve
+    from run.solvers.linear import resolve
     monkeypatch.setattr(run.linear, "AUTO_MIN_UNKNOWNS", 0)   # (small meshes here)
     sections = {k: dict(v) for k, v in CASES[case].items()}
     sections.setdefault("flow", {})["motion"] = motion
     sections["discretization"] = {"degree": degree}
     sc = scene(sections)
     assert sc["solver"]["linear"] == "auto"
-    from run.compose import build_problem
+    from run.problem.compose import build_problem
     assert resolve(sc, build_problem(sc)) == expected
 
 
 def test_auto_keeps_lu_on_small_meshes():
     """(below AUTO_MIN_UNKNOWNS the reused LU is as fast: the Jacobian assembly dominates)"""
-    from run.compose import build_problem
-    from run.linear import AUTO_MIN_UNKNOWNS, resolve
+    from run.problem.compose import build_problem
+    from run.solvers.linear import AUTO_MIN_UNKNOWNS, resolve
     sections = {k: dict(v) for k, v in CASES["flat-fixed-large-steps"].items()}
     sc = scene(sections)
     p = build_problem(sc)
@@ -160,7 +160,7 @@ def test_auto_fieldsplit_threshold_counts_unknowns_times_ranks(monkeypatch, marg
     """(one MUMPS rank already uses every core through BLAS threads; the fieldsplit gains
     from ranks: the threshold is on unknowns x ranks, exactly)"""
     import run.linear
-    from run.compose import build_problem
+    from run.problem.compose import build_problem
     sections = {k: dict(v) for k, v in CASES["flat-fixed-large-steps"].items()}
     sc = scene(sections)
     p = build_problem(sc)
@@ -172,8 +172,8 @@ def test_auto_fieldsplit_threshold_counts_unknowns_times_ranks(monkeypatch, marg
 def test_auto_keeps_lu_in_1d(monkeypatch):
     """(the banded LU of the 1D reduction is O(N) already)"""
     import run.linear
-    from run.compose import build_problem
-    from run.linear import resolve
+    from run.problem.compose import build_problem
+    from run.solvers.linear import resolve
     monkeypatch.setattr(run.linear, "AUTO_MIN_UNKNOWNS", 0)
     sc = make_scene(output=dict(QUIET), flow={"motion": "none"})
     assert sc["surface"]["symmetry"] == "y1"
@@ -192,7 +192,7 @@ def test_schur_complement_is_definite_exactly_where_auto_takes_the_fieldsplit(mo
     if MPI.COMM_WORLD.size > 1:
         pytest.skip("a dense serial computation")
     from run.bench.schur_spectrum import spectrum
-    from run.compose import build_problem, set_initial_state
+    from run.problem.compose import build_problem, set_initial_state
     sc = scene({"surface": {"cells": [8, 8], "symmetry": "none"}, "flow": {"motion": motion}})
     p = build_problem(sc)
     set_initial_state(p, sc)
@@ -213,8 +213,8 @@ def test_auto_compresses_the_lu_of_large_2d_problems(monkeypatch):
     """From BLR_MIN_UNKNOWNS, 2D problems that are not the fixed rectangle get the
     block-low-rank LU; 1D keeps the plain banded LU."""
     import run.linear
-    from run.compose import build_problem
-    from run.linear import resolve
+    from run.problem.compose import build_problem
+    from run.solvers.linear import resolve
     sc2 = scene({k: dict(v) for k, v in CASES["flat-small-steps"].items()})
     sc1 = make_scene(output=dict(QUIET))
     p2, p1 = build_problem(sc2), build_problem(sc1)

@@ -9,8 +9,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from run.evolve import Run
-from run.output import read_energy_csv
+from run.driver.run import Run
+from run.output.formats import read_energy_csv
 
 from conftest import make_scene
 

@@ -10,8 +10,8 @@ import sys
 import numpy as np
 import pytest
 
-from run.evolve import Run
-from run.output import read_energy_csv
+from run.driver.run import Run
+from run.output.formats import read_energy_csv
 
 from conftest import ROOT, make_scene, rates
 

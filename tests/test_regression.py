@@ -11,7 +11,7 @@ from __future__ import annotations
 import pytest
 
 from run import scene as scene_mod
-from run.evolve import Run
+from run.driver.run import Run
 
 from conftest import ROOT
 

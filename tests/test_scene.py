@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from run import scene as scene_mod
-from run.errors import InputError
-from run.expr import Expression, ExpressionError
+from run.process.errors import InputError
+from run.scene.expressions import Expression, ExpressionError
 
 from conftest import ROOT
 

@@ -14,8 +14,9 @@ from mpi4py import MPI
 from forms.energies import Energy, make_term
 from gauges import FAMILIES, pairs
 from gauges import tensor as tg
-from run import api, compat
-from run.stability import min_real_eig, tensor_symbol
+from run import api
+from run.process import compat
+from run.driver.stability import min_real_eig, tensor_symbol
 
 from conftest import make_scene
 
@@ -193,7 +194,7 @@ def make_curved(kind, level, **surface):
 
 
 def api_problem(sc):
-    from run.compose import build_problem, set_initial_state
+    from run.problem.compose import build_problem, set_initial_state
     p = build_problem(sc)
     set_initial_state(p, sc)
     return p
@@ -214,7 +215,7 @@ def qtensor_scene(**sections):
 def test_flow_residual_jacobian_taylor_tensor(gauge, td):
     """F(y + h d, ydot + shift h d) - F - h J d = O(h^2) for the 2D Q-tensor flow, all 36
     pairs (the Jacobian TS assembles)."""
-    from run.compose import build_problem, set_initial_state
+    from run.problem.compose import build_problem, set_initial_state
     sc = qtensor_scene(flow={"gauge": gauge, "time_derivative": td},
                        surface={"symmetry": "none", "cells": [4, 4],
                                 "displacement": ["0.05*sin(2*pi*y)", "0.02*cos(2*pi*x)"]},
@@ -231,7 +232,7 @@ def test_qtensor_stays_in_Q_on_a_moving_sphere(tmp_path):
     """Q-tensor on a sphere that moves (normal motion): the Cartesian matrix is symmetric and
     trace-free to round-off (the unknowns parameterize Sym_0) and tangential, |q n| / |q| =
     O(h) (the continuous normal field)."""
-    from run.evolve import Run
+    from run.driver.run import Run
     sc = make_curved("qtensor", 2)
     sc["flow"]["motion"] = "normal"
     sc["energy"]["kappa"] = 0.5

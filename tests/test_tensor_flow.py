@@ -16,7 +16,7 @@ import pytest
 
 from gauges import pairs
 from run import api
-from run.evolve import Run
+from run.driver.run import Run
 
 from conftest import ROOT, make_scene, rates
 
@@ -81,7 +81,7 @@ def test_energy_law_all_tensor_pairs(gauge, td, shared_tmp):
 
 @pytest.mark.parametrize("gauge,td", sorted(ILL_POSED_Q))
 def test_ill_posed_tensor_pairs_stop_at_t0(gauge, td, tmp_path):
-    from run.errors import RunStopped
+    from run.process.errors import RunStopped
     sc = q_scene(flow={"gauge": gauge, "time_derivative": td})
     r = Run(sc, tmp_path / "r", echo=lambda *a, **k: None)
     with pytest.raises(RunStopped) as e:

@@ -16,8 +16,8 @@ import sys
 import time
 from pathlib import Path
 
-from run._bootstrap import ensure_system_python, split_petsc_args
-from run import cli
+from run.process.bootstrap import ensure_system_python, split_petsc_args
+from run.process import cli
 
 
 #: benchmark name -> module of run.bench (each has main(quick, docs, work))

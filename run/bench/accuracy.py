@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from run.outdir import atomic_text, atomic_write
-from run.output import md_table
+from run.output.formats import md_table
 
 from .common import machine, run, scene
 from .errors import Reference1D, l2_errors
@@ -265,7 +265,7 @@ def rewrite(docs: Path, quick: bool):
 
 
 def plot(rows, path, cfg: Config):
-    from run import plots  # noqa: F401  (sets the Agg backend)
+    from run.output import plots  # noqa: F401  (sets the Agg backend)
     import matplotlib.pyplot as plt
     keys = [("E(1)", "relative error of E(t=1)"), ("E(10)" if "E(10)" in ERR_KEYS and
             cfg.t_end >= 10 else "E(0.016)", "relative error of E(t=%s)" % (

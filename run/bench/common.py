@@ -8,9 +8,9 @@ from pathlib import Path
 
 from mpi4py import MPI
 
-from run import compat
+from run.process import compat
 from run import scene as scene_mod
-from run.errors import RunStopped
+from run.process.errors import RunStopped
 
 SCENES = Path(__file__).resolve().parent.parent / "scenes"
 
@@ -24,7 +24,7 @@ def scene(name: str, overrides=()) -> dict:
 
 def run(sc: dict, out: Path, on_snapshot=None, comm=MPI.COMM_WORLD):
     """Run a scene quietly; returns the Run (``.stop`` is set if it stopped early)."""
-    from run.evolve import Run
+    from run.driver.run import Run
     r = Run(sc, out, comm, echo=lambda *a, **k: None, overwrite=True)
     r.on_snapshot = on_snapshot
     t0 = time.perf_counter()

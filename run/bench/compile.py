@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from run.outdir import atomic_text
-from run.output import md_table
+from run.output.formats import md_table
 
 from .common import machine
 

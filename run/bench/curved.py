@@ -20,7 +20,7 @@ import numpy as np
 
 from run import scene as scene_mod
 from run.outdir import atomic_text
-from run.output import md_table, read_energy_csv
+from run.output.formats import md_table, read_energy_csv
 
 from .common import machine, run
 from .hard import analyse
@@ -35,7 +35,7 @@ def resumable(sc: dict, out: Path):
     import json
     import os
     from types import SimpleNamespace
-    from run.errors import RunStopped
+    from run.process.errors import RunStopped
     f = Path(out) / "summary.json"
     if os.environ.get("GAUGEFLOW_BENCH_RESUME") == "1" and f.exists():
         s = json.loads(f.read_text())

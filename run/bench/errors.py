@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from mpi4py import MPI
 
-from run import compat
+from run.process import compat
 
 
 def _basis(cell: str, degree: int, X: np.ndarray) -> np.ndarray:

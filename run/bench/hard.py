@@ -17,7 +17,7 @@ import numpy as np
 
 from gauges.vector import GAUGES, TIME_DERIVATIVES
 from run.outdir import atomic_text, atomic_write
-from run.output import md_table, read_energy_csv
+from run.output.formats import md_table, read_energy_csv
 
 from .common import machine, run, scene
 
@@ -86,8 +86,8 @@ def analyse(r) -> dict:
 
 def pair_evidence(g, td, work: Path, spectra_ny, stop_ny, echo):
     """Symbol at t = 0 (1D and 2D), spectral abscissa under refinement, stop times."""
-    from run.compose import build_problem, set_initial_state
-    from run.stability import SymbolCheck, local_growth_order, spectral_abscissa
+    from run.problem.compose import build_problem, set_initial_state
+    from run.driver.stability import SymbolCheck, local_growth_order, spectral_abscissa
     out = {}
     for dim in ("1D", "2D"):
         sc = scene("flat_twist_1d" if dim == "1D" else "flat_twist_2d",

@@ -9,8 +9,8 @@ import os
 import sys
 import time
 
-from run._bootstrap import ensure_system_python, split_petsc_args
-from run import cli
+from run.process.bootstrap import ensure_system_python, split_petsc_args
+from run.process import cli
 
 
 def _main(ctx, argv):

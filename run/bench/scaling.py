@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from run.outdir import atomic_text
-from run.output import md_table
+from run.output.formats import md_table
 
 from .common import machine, profile_process
 

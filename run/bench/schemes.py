@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from run.outdir import atomic_text
-from run.output import md_table
+from run.output.formats import md_table
 
 from .common import machine, run, scene
 
@@ -147,7 +147,7 @@ def main(quick: bool, docs: Path, work: Path):
 
 
 def plot(rows, path):
-    from run import plots  # noqa: F401  (sets the Agg backend)
+    from run.output import plots  # noqa: F401  (sets the Agg backend)
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     colors = {"euler": "tab:gray", "bdf2": "tab:blue", "bdf3": "tab:green",

@@ -22,8 +22,8 @@ import sys
 
 import numpy as np
 
-from run._bootstrap import ensure_system_python, split_petsc_args
-from run import cli
+from run.process.bootstrap import ensure_system_python, split_petsc_args
+from run.process import cli
 
 
 def spectrum(J, is_alg, is_diff) -> dict:
@@ -59,8 +59,8 @@ def _main(ctx, argv):
     from mpi4py import MPI
     ctx.comm = MPI.COMM_WORLD
     from run.bench.common import scene
-    from run.compose import build_problem, set_initial_state
-    from run.linear import block_index_sets
+    from run.problem.compose import build_problem, set_initial_state
+    from run.solvers.linear import block_index_sets
     sc = scene("flat_twist_2d", [f"surface.cells=[{a.cells}, {a.cells}]"] + a.set)
     p = build_problem(sc, ctx.comm)
     set_initial_state(p, sc)

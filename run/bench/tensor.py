@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from run.outdir import atomic_text
-from run.output import md_table, read_energy_csv
+from run.output.formats import md_table, read_energy_csv
 
 from .common import machine, scene
 from .curved import resumable

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import time
 
-from . import checks
+from run.driver import checks
 
 
 def landing_step(dt_try: float, remaining: float) -> float:

@@ -20,10 +20,10 @@ import dolfinx.fem.petsc as fem_petsc
 
 from forms import flow as flow_forms_mod
 from forms.variations import partial
-from . import compat
-from . import petsc_options as petsc_options_mod
-from .blocks import BlockAccess
-from .measures import Measurements
+from run.process import compat
+from run.process import petsc_options as petsc_options_mod
+from run.problem.blocks import BlockAccess
+from run.problem.measures import Measurements
 
 
 def quadrature_points(mesh, degree: int) -> np.ndarray:

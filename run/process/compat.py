@@ -102,7 +102,7 @@ def _comm_of(ufl_object):
 def compile_form(a, jit_options: dict | None = None):
     """``fem.form`` with the keyword names of the installed version, compiled into
     gaugeflow's own JIT cache under its lock (run.jitcache: safe against interruption)."""
-    from . import jitcache
+    from run.process import jitcache
     jit = jitcache.jit_options()
     jit.update(jit_options or {})
     with jitcache.compiling(_comm_of(a)):
@@ -146,7 +146,7 @@ def original_cell_index(mesh) -> np.ndarray:
 
 def expression(expr, points: np.ndarray):
     """``fem.Expression`` compiled like compile_form (own cache, under its lock)."""
-    from . import jitcache
+    from run.process import jitcache
     jit = jitcache.jit_options()
     with jitcache.compiling(_comm_of(expr)):
         if OLD:

@@ -8,9 +8,9 @@ from petsc4py import PETSc
 from dolfinx import fem
 import dolfinx.fem.petsc as fem_petsc
 
-from . import compat
-from . import petsc_options as petsc_options_mod
-from .linear import DIFFERENTIAL
+from run.process import compat
+from run.process import petsc_options as petsc_options_mod
+from run.solvers.linear import DIFFERENTIAL
 
 
 class BlockAccess:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from .errors import RunStopped
+from run.process.errors import RunStopped
 
 RETRY = "retry"
 
@@ -76,7 +76,7 @@ class WellPosed:
     """An inconsistent pair whose principal symbol is ill-posed at the state (run/stability)."""
 
     def __init__(self, run):
-        from .stability import SymbolCheck
+        from run.driver.stability import SymbolCheck
         self.run = run
         self.symbol = SymbolCheck(run.problem)
 

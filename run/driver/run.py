@@ -17,16 +17,19 @@ from pathlib import Path
 
 from mpi4py import MPI
 
-from . import checks, outdir, signals, writers
-from .compose import build_problem, matrix_free, set_initial_state
-from .errors import InputError, RunStopped
-from .output import EnergyLog
-from .linear import LINEAR, resolve as resolve_linear
-from .schemes import SCHEMES
-from .stepper import TimeStepper
-from .stopping import Stopping
-from .timeloop import TimeLoop
-from .watchdog import Watchdog
+from run.driver import checks
+from run import outdir
+from run.process import signals
+from run.output import writers
+from run.problem.compose import build_problem, matrix_free, set_initial_state
+from run.process.errors import InputError, RunStopped
+from run.output.formats import EnergyLog
+from run.solvers.linear import LINEAR, resolve as resolve_linear
+from run.solvers.schemes import SCHEMES
+from run.solvers.stepper import TimeStepper
+from run.driver.stopping import Stopping
+from run.driver.timeloop import TimeLoop
+from run.process.watchdog import Watchdog
 
 BASE_COLUMNS = ["t", "dt", "energy", "dissipation", "rate_predicted", "rate_measured",
                 "rate_predicted_step", "gauge_rate"]

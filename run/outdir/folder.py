@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import InputError
+from run.process.errors import InputError
 
 #: what one run writes into its folder (removed by --overwrite, nothing else is)
 RUN_FILES = ("summary.json", "energy.csv", "surface.pvd", "surface_*.vtu", "energy.png",

@@ -9,8 +9,9 @@ import time
 import numpy as np
 from mpi4py import MPI
 
-from . import signals, writers
-from .errors import RunStopped
+from run.process import signals
+from run.output import writers
+from run.process.errors import RunStopped
 
 
 class Stopping:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from forms.fields import director_and_order
-from . import output
+from run.output import formats as output
 
 
 def cartesian(kind, block: np.ndarray, m: int) -> np.ndarray:

@@ -18,7 +18,7 @@ def save(fig, path):
         if callable(path):
             path(fig)
         else:
-            from .outdir import atomic_write
+            from run.outdir import atomic_write
             atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=130), binary=True)
     finally:
         plt.close(fig)
@@ -110,7 +110,7 @@ def field_plot(path, snapshots: list[dict], size, cells, reduced: bool, title: s
     fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 3.6), squeeze=False)
     Lx, Ly = size
     for ax, snap in zip(axes[0], snapshots):
-        from . import fieldview
+        from run.output import fieldview
         Y, u = snap["Y"], snap["u"]
         q, headless = fieldview.lines(snap)
         if q is None:      # a scalar field: its values as colour
@@ -177,7 +177,7 @@ def surface_plot(path, states: list[dict], title: str = "", max_panels: int = 4,
         states = [states[i] for i in pick]
     n = len(states)
     fig = plt.figure(figsize=(3.6 * n + 1.0, 4.0))
-    from . import fieldview
+    from run.output import fieldview
     field = fieldview.has_field(states[0])
     label = fieldview.colour(states[0])[1] if field else "mean curvature H"
     vals = [fieldview.colour(s)[0] if field else s["H"] for s in states]

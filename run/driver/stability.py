@@ -33,7 +33,7 @@ import ufl
 from mpi4py import MPI
 from dolfinx import fem
 
-from . import compat
+from run.process import compat
 
 N_DIRECTIONS = 36
 
@@ -107,7 +107,7 @@ class SymbolCheck:
         geo = problem.geo
         if geo.codim != 0 or problem.m != 2:
             raise NotImplementedError("the symbol check is written for flat in-plane scenes")
-        from .problem import quadrature_points
+        from run.problem.gradient_flow import quadrature_points
         pts = quadrature_points(problem.mesh, 2)
         self.kind = problem.kind
         if self.kind.order == 0:

@@ -17,11 +17,11 @@ import stat
 import tomllib
 from pathlib import Path
 
-from .errors import InputError
-from .expr import Expression
-from .schema import (CURVED_DEFAULTS, CURVED_ONLY, FLAT_ONLY, INT64, KIND_DEFAULTS, KIND_KEYS,
+from run.process.errors import InputError
+from run.scene.expressions import Expression
+from run.scene.schema import (CURVED_DEFAULTS, CURVED_ONLY, FLAT_ONLY, INT64, KIND_DEFAULTS, KIND_KEYS,
                      MAX_PETSC_ENTRIES, MAX_SCENE_BYTES, MAX_STRING, NUM, SCHEMA, type_name)
-from .tomltext import abbreviate, show
+from run.scene.tomltext import abbreviate, show
 
 REQUIRED_SECTIONS = ("surface",)
 
@@ -150,7 +150,7 @@ def validate(data: dict, base: Path | None = None) -> dict:
     _surface_checks(out, given, base)
     _cross_checks(out)
     _limits(out)
-    from .linear import linear_solver
+    from run.solvers.linear import linear_solver
     linear_solver(out)     # (solver.linear against the surface, before anything is built)
     return out
 
@@ -259,7 +259,7 @@ def _field_checks(s: dict, given: set, changed: set, flat: bool):
     the gauges of its tensor order; fills the kind's defaults."""
     from forms.fields import KINDS
     from gauges import FAMILIES
-    from .schema import KIND_ENERGY_KEYS
+    from run.scene.schema import KIND_ENERGY_KEYS
     fld, f = s["field"], s["flow"]
     kind_name = fld["kind"]
     m = 2 if flat else 3
@@ -355,7 +355,7 @@ def _terms_checks(s: dict, flat: bool):
 
 def _mesh_file(s: dict, base: Path | None):
     """surface.file: given, readable, a closed triangle mesh (checked on every rank alike)."""
-    from .meshes import MeshError, check_closed, read_msh
+    from run.surfaces.meshes import MeshError, check_closed, read_msh
     name = s["surface"]["file"]
     if not name:
         raise InputError("surface.kind = \"mesh\" needs surface.file (a gmsh .msh file)")
@@ -399,8 +399,8 @@ def _cross_checks(s: dict):
 
 def _limits(s: dict):
     """What the scene asks for against [limits] (before anything is allocated)."""
-    from .compose import unknowns_per_node
-    from .surfaces import SURFACES
+    from run.problem.compose import unknowns_per_node
+    from run.surfaces import SURFACES
     lim = s["limits"]
     kind = SURFACES[s["surface"]["kind"]]
     unknowns = unknowns_per_node(s) * kind.nodes(s)

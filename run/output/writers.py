@@ -8,7 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import compat, defects, fieldview, output, signals
+from run.process import compat
+from run.output import defects
+from run.output import fieldview
+from run.output import formats as output
+from run.process import signals
 
 
 class Snapshots:
@@ -172,7 +176,7 @@ class Plots:
         r = self.run
         if r.rank != 0 or not r.scene["output"]["plots"] or r.log is None or not r.log.rows:
             return
-        from . import plots     # (matplotlib costs 0.2-0.3 s of start-up: only when plotting)
+        from run.output import plots  # (matplotlib costs 0.2-0.3 s of start-up: only when plotting)
         rows = r.log.rows
         cols = {k: np.array([plots.finite_or_nan(row.get(k)) for row in rows], dtype=float)
                 for k in ("t", "dt", "energy", "rate_measured", "rate_predicted",

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from gauges import FAMILIES
-from .expr import Expression, ExpressionError
-from .schemes import SCHEMES
+from run.scene.expressions import Expression, ExpressionError
+from run.solvers.schemes import SCHEMES
 
 SUPPORTED_DEGREES = (1, 2)
 MIN_CELLS = 3  # a periodic direction needs >= 3 cells for the identification to be a mesh

@@ -50,7 +50,7 @@ class ReferenceSurface:
 
         Shape (ncells_local+ghosts, ndofs_per_cell, 2). For the 1D reduction y1 = 0.
         """
-        from . import compat
+        from run.process import compat
         X_ref = compat.interpolation_points(V)[:, : self.tdim]
         return self.Y0[:, None, :] + np.einsum("cij,pj->cpi", self.JY, X_ref)
 
@@ -62,7 +62,7 @@ class ReferenceSurface:
         shared dof, over all ranks: non-zero means ``fn`` is not periodic.
         """
         from mpi4py import MPI
-        from . import compat
+        from run.process import compat
         V = f.function_space
         bs = V.dofmap.index_map_bs
         pts = self.flat_points(V)
@@ -94,7 +94,7 @@ def periodic_rectangle(comm, size, cells, symmetry: str = "none") -> ReferenceSu
     symmetry = "y1": the y^1-invariant reduction, a periodic interval of ny cells along y^2.
     """
     from dolfinx import fem
-    from . import compat
+    from run.process import compat
     Lx, Ly = (float(s) for s in size)
     nx, ny = (int(n) for n in cells)
     if symmetry == "y1":
@@ -179,7 +179,7 @@ class ClosedSurface:
 
     def dof_points(self, V) -> np.ndarray:
         """Reference (Cartesian) coordinates of the dof points of V (owned + ghost)."""
-        from . import compat
+        from run.process import compat
         return compat.dof_coordinates(V)[:, :3]
 
     def interpolate(self, f, fn) -> float:
@@ -197,7 +197,8 @@ def closed_surface(comm, kind: str, points, cells, degree: int) -> ClosedSurface
     """Distribute a closed mesh (rank 0's arrays) and check that DOLFINx kept each cell's
     orientation (the normal (X_1 - X_0) x (X_2 - X_0) outwards)."""
     import ufl
-    from . import compat, meshes
+    from run.process import compat
+    from run.surfaces import meshes
     h = chi = 0
     if comm.rank == 0:
         chi = meshes.check_closed(points, cells)
@@ -250,24 +251,24 @@ def _p_nodes(vertices, cells, degree):
 
 
 def _sphere_gen(s, degree):
-    from . import meshes
+    from run.surfaces import meshes
     return meshes.sphere(s["radius"], s["refinement"], degree)
 
 
 def _ellipsoid_gen(s, degree):
-    from . import meshes
+    from run.surfaces import meshes
     return meshes.ellipsoid(s["axes"], s["refinement"], degree)
 
 
 def _torus_gen(s, degree):
-    from . import meshes
+    from run.surfaces import meshes
     R, r = s["radii"]
     n_major, n_minor = _torus_grid(s)
     return meshes.torus(R, r, n_major, n_minor, degree)
 
 
 def _mesh_gen(s, degree):
-    from . import meshes
+    from run.surfaces import meshes
     p, c = meshes.read_msh(s["file"])
     if degree == 2 and c.shape[1] != 6:
         raise meshes.MeshError(f"surface.geometry_degree = 2 needs 6-node triangles in "
@@ -292,7 +293,7 @@ def _mesh_size(scene):
     s = scene["surface"]
     key = (str(s["file"]), s["refinement"])
     if key not in _MESH_SIZES:
-        from . import meshes
+        from run.surfaces import meshes
         p, c = meshes.read_msh(s["file"])
         nv, nc = len(np.unique(c[:, :3])), len(c)
         for _ in range(s["refinement"]):

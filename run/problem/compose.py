@@ -14,10 +14,10 @@ from forms.energies import (make_term, DoubleWell, Elastic, Energy, ExtrinsicCur
                             SurfaceTension)
 from forms.fields import KINDS, qtensor_from_director
 from forms.flow import FlowModel
-from . import surfaces
-from .errors import InputError
-from .expr import Expression
-from .tomltext import show
+from run import surfaces
+from run.process.errors import InputError
+from run.scene.expressions import Expression
+from run.scene.tomltext import show
 
 #: beta of the "normal" metric <V, W> + beta <P V, P W> (tangential velocity ~ 1/beta)
 NORMAL_PENALTY = 1e4
@@ -118,7 +118,7 @@ def fixed_normal(surface, degree: int, scene):
     from dolfinx import fem
     import dolfinx.fem.petsc as fem_petsc
     from forms.geometry import SurfaceGeometry
-    from . import compat
+    from run.process import compat
     mesh = surface.mesh
     V = compat.function_space(mesh, compat.element(mesh, "Lagrange", degree, shape=(3,)))
     geo = SurfaceGeometry(mesh, surface.chart, None, _qdeg(scene))
@@ -148,7 +148,7 @@ def _qdeg(scene):
 def build_problem(scene: dict, comm=MPI.COMM_WORLD, petsc_prefix: str = "gf_"):
     from dolfinx import fem
     from petsc4py import PETSc
-    from .problem import GradientFlow
+    from run.problem import GradientFlow
     s, d, f = scene["surface"], scene["discretization"], scene["flow"]
     surface = surfaces.SURFACES[s["kind"]].build(comm, scene)
     energy = build_energy(scene, lambda v: fem.Constant(surface.mesh, PETSc.ScalarType(v)))

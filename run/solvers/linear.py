@@ -70,7 +70,7 @@ def _lu_blr(problem) -> dict:
     # ICNTL(35) = 2: BLR factorization, the compressed factors used in the solve; CNTL(7):
     # the dropping tolerance. Always inside GMRES: an inexact factorization is a
     # preconditioner, not a solver (with KSP preonly Newton would lose its quadratic rate)
-    from .petsc_options import lu_solver_type
+    from run.process.petsc_options import lu_solver_type
     if lu_solver_type() != "mumps":
         return {}          # (another direct solver: plain "lu")
     return {"ksp_type": "gmres", "mat_mumps_icntl_35": 2, "mat_mumps_cntl_7": BLR_TOLERANCE}
@@ -115,7 +115,7 @@ def block_index_sets(problem):
     """(IS of the algebraic entries, IS of the differential entries): global indices of the
     owned entries of y, of mu and the auxiliary blocks against those of u and q."""
     from petsc4py import PETSc
-    from . import compat
+    from run.process import compat
     start = compat.petsc_vec(problem.y).getOwnershipRange()[0]
     out = []
     for differential in (False, True):
@@ -190,7 +190,7 @@ def linear_solver(scene) -> str:
     also holds the normal and curvature unknowns, whose rows are not mass matrices, and
     Jacobi/selfp do not approximate it (the FO-Helfrich sphere failed every Newton solve
     down to dt = 1e-11). On a fixed surface (flow.motion = "none") there are none."""
-    from .errors import InputError
+    from run.process.errors import InputError
     name = scene["solver"]["linear"]
     kind = scene["surface"]["kind"]
     if (name == "fieldsplit-amg" and kind != "periodic-rectangle"

@@ -36,7 +36,7 @@ class EnergyLog:
     every row in memory, so the file can be written again if the folder disappears."""
 
     def __init__(self, folder, columns: list[str], name: str = "energy.csv"):
-        from .outdir import AppendLog
+        from run.outdir import AppendLog
         self.columns = columns
         self.rows: list[dict] = []
         self.name = name

@@ -21,8 +21,8 @@ import traceback
 import warnings
 from pathlib import Path
 
-from .errors import GaugeflowError, InputError
-from . import signals
+from run.process.errors import GaugeflowError, InputError
+from run.process import signals
 
 
 class ArgumentParser(argparse.ArgumentParser):

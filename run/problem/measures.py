@@ -9,8 +9,8 @@ from mpi4py import MPI
 from dolfinx import fem
 
 from forms.constraints import reduced_volume
-from . import compat
-from .errors import RunStopped
+from run.process import compat
+from run.process.errors import RunStopped
 
 
 class Measurements:

@@ -72,7 +72,7 @@ def compiling(comm=None):
         d.mkdir(parents=True, exist_ok=True)
         fd = os.open(d / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
     except OSError as e:
-        from .errors import InputError
+        from run.process.errors import InputError
         raise InputError(f"cannot use the form cache {d}: {e.strerror or e}; set "
                          "GAUGEFLOW_JIT_CACHE to a writable folder") from None
     try:

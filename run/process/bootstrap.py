@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 SYSTEM_PYTHON = "/usr/bin/python3"
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]    # the checkout (run/process/bootstrap.py)
 
 
 def ensure_system_python(module: str | None = None, script: str | None = None):

@@ -22,9 +22,11 @@ import numpy as np
 from petsc4py import PETSc
 import dolfinx.fem.petsc as fem_petsc
 
-from . import compat, petsc_options, signals
-from .linear import DIFFERENTIAL
-from .errors import InputError, RunStopped
+from run.process import compat
+from run.process import petsc_options
+from run.process import signals
+from run.solvers.linear import DIFFERENTIAL
+from run.process.errors import InputError, RunStopped
 
 
 #: matrix-free operator: rebuild the preconditioner after a linear solve with more iterations

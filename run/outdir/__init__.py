@@ -1,0 +1,8 @@
+"""The output folder: what a run or a batch may write where, written atomically, and what
+happens when the disk fills up or the folder disappears while a run writes into it.
+
+Used by every entry point (run, batch, bench, compare) and by the writers of run.output;
+standard library only.
+"""
+from run.outdir.folder import (BATCH_FILES, RUN_FILES, AppendLog, OutputFailure,  # noqa: F401
+                               OutputFolder, atomic_text, atomic_write, check_path, prepare)
