@@ -14,8 +14,8 @@ equation in the DAE (no time derivative of its own):
   its multiplier -kappa H_v is eliminated into the Helfrich term's Lagrangian, so the
   algebraic equation is that Lagrangian's derivative in H_v.
 
-Each provider names its blocks (name, components, description), gives the extra Lagrangian
-(or None) and says whether it is an unknown at all.
+Each provider names its blocks (name, components, description) and gives the extra
+Lagrangian (or None); ``providers`` says which a model needs.
 """
 from __future__ import annotations
 
@@ -25,18 +25,11 @@ import ufl
 class ProjectedNormal:
     name = "normal_field"
 
-    def __init__(self, moving: bool):
-        self.moving = moving
-
     def blocks(self, m):
-        if not self.moving:
-            return []
         return [("nh", m, "continuous normal n_h (L2 projection of the cell normal)"),
                 ("Ln", m, "multiplier of the normal projection")]
 
     def lagrangian(self, geo, parts):
-        if not self.moving:
-            return None
         Ln = parts["Ln"]
         return ufl.inner(Ln, parts["nh"]) * geo.dA - geo.vector_integral(Ln)
 
@@ -62,4 +55,21 @@ class MeanCurvatureVector:
                 -ufl.tr(geo.g_inv * geo.X_xi.T * geo.d_xi(w)) * geo.dA)
 
 
-PROVIDERS = {"normal_field": ProjectedNormal, "mean_curvature": MeanCurvatureVector}
+def providers(needs, moving: bool) -> list:
+    """The auxiliary unknowns of a curved surface whose energy ``needs`` them (the energy
+    terms' ``needs``). On a fixed surface n_h is computed once and is not an unknown
+    (fixed_normal_forms); the mean-curvature vector is one only with surface motion too, but
+    bending is refused on fixed surfaces."""
+    out = []
+    if "normal_field" in needs and moving:
+        out.append(ProjectedNormal())
+    if "mean_curvature" in needs:
+        out.append(MeanCurvatureVector())
+    return out
+
+
+def fixed_normal_forms(mesh, chart, V, quadrature_degree: int):
+    """(mass form on V, right-hand side <n, w>) of n_h on a fixed surface, X = Y."""
+    from .geometry import SurfaceGeometry
+    geo = SurfaceGeometry(mesh, chart, None, quadrature_degree)
+    return ProjectedNormal.projection_forms(geo, ufl.TrialFunction(V), ufl.TestFunction(V))

@@ -34,6 +34,9 @@ from gauges import FAMILIES
 from gauges.registry import Registry
 
 
+_WORDS = {2: "two", 3: "three", 4: "four", 9: "nine"}
+
+
 def _vec(block):
     return ufl.as_vector([block[i] for i in range(block.ufl_shape[0])])
 
@@ -44,6 +47,25 @@ class FieldKind:
     name = ""
     order = 1
     description = ""
+    #: the [energy] keys of the kind's own energy (energy_terms)
+    energy_keys: tuple = ()
+    #: field.initial when a scene does not give it, by ambient dimension m (2 flat, 3 closed)
+    default_initial: dict = {}
+    #: kinds that can start from field.director and field.order instead: the director by m
+    default_director: dict | None = None
+    default_order = ""
+    #: solver.preconditioner = "auto" takes the geometry-frozen Jacobian on moving surfaces:
+    #: the exact Jacobian of the kind's energy in the geometry compiles for tens of minutes
+    frozen_geometry_preconditioner = False
+
+    def energy_terms(self, coefficient, flat: bool) -> list:
+        """The kind's own energy, a list of forms.energies terms; ``coefficient(key)`` is the
+        value of energy.<key> (one of energy_keys)."""
+        raise NotImplementedError
+
+    def initial_description(self, m: int) -> str:
+        """What field.initial must hold, in words (for the message of a wrong count)."""
+        raise NotImplementedError
 
     @property
     def family(self):
@@ -110,6 +132,17 @@ class FieldKind:
 class Scalar(FieldKind):
     name, order = "scalar", 0
     description = "scalar field f (order 0)"
+    energy_keys = ("K", "omega")
+    default_initial = {2: ("cos(2*pi*y)",), 3: ("z",)}
+
+    def energy_terms(self, coefficient, flat):
+        """Ginzburg-Landau K/2 |grad f|^2 + omega/4 (f^2 - 1)^2 (a scalar has no extrinsic
+        part: grad_S f is tangential, and no tangent space)."""
+        from .energies import DoubleWell, Gradient
+        return [Gradient(coefficient("K")), DoubleWell(coefficient("omega"), tangential=False)]
+
+    def initial_description(self, m):
+        return "one expression (the scalar field)"
 
     def size(self, m):
         return 1
@@ -138,6 +171,19 @@ class Scalar(FieldKind):
 class Vector(FieldKind):
     name, order = "vector", 1
     description = "tangential vector field q (order 1)"
+    energy_keys = ("K", "omega")
+    default_initial = {2: ("1", "0"), 3: ("-y", "x", "0")}
+
+    def energy_terms(self, coefficient, flat):
+        """Frank-Oseen K/2 |nabla q|^2 (+ K/2 |II q|^2 on curved surfaces) + omega/4
+        (|q|^2 - 1)^2 (eq:FOModel)."""
+        from .energies import DoubleWell, ExtrinsicCurvature, FrankOseenElastic
+        K = coefficient("K")
+        return ([FrankOseenElastic(K)] + ([] if flat else [ExtrinsicCurvature(K)])
+                + [DoubleWell(coefficient("omega"))])
+
+    def initial_description(self, m):
+        return f"{_WORDS[m]} expressions (one per Cartesian component)"
 
     def size(self, m):
         return m
@@ -184,6 +230,22 @@ class Vector(FieldKind):
 class Tensor(FieldKind):
     name, order = "tensor", 2
     description = "tangential 2-tensor field q (order 2, general)"
+    energy_keys = ("L", "a", "c")
+    default_initial = {2: ("1", "0", "0", "-1"),
+                       3: ("y*y", "-x*y", "0", "-x*y", "x*x", "0", "0", "0", "0")}
+    frozen_geometry_preconditioner = True
+
+    def energy_terms(self, coefficient, flat):
+        """One-constant L/2 |grad_S q|^2 (the intrinsic and the extrinsic part) and the Landau
+        bulk terms a/2 tr q^2 + c/4 (tr q^2)^2."""
+        from .energies import Elastic, Landau, SurfaceElastic
+        L = coefficient("L")
+        return [Elastic(L) if flat else SurfaceElastic(L),
+                Landau(coefficient("a"), coefficient("c"))]
+
+    def initial_description(self, m):
+        return (f"{_WORDS[m * m]} expressions (the {m}x{m} Cartesian components, row by row, "
+                "or a list of rows)")
 
     def size(self, m):
         return m * m
@@ -260,6 +322,8 @@ class QTensor(Tensor):
 
     name, order = "qtensor", 2
     description = "Q-tensor: symmetric trace-free tangential 2-tensor (order 2)"
+    default_director = {2: ("1", "0"), 3: ("-y", "x", "0")}
+    default_order = "1"
 
     def size(self, m):
         return {2: 2, 3: 5}[m]

@@ -38,39 +38,51 @@ zero (material gauge, material time derivative) are not built.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field as dc_field
+from dataclasses import dataclass
 
 import ufl
 
 from . import auxiliary
-from .fields import KINDS
 from .geometry import SurfaceGeometry
 from .variations import Blocks, partial
 
 MOTIONS = ("full", "normal", "none")
+#: beta of the "normal" metric <V, W> + beta <P V, P W> (tangential velocity ~ 1/beta)
+NORMAL_PENALTY = 1e4
 
 
-@dataclass
+@dataclass(frozen=True)
 class FlowModel:
-    """What a scene calls for, in the terms the forms are built from (run.compose)."""
+    """What a scene calls for, in the terms the forms are built from (run.scene.Scene.model:
+    no mesh is needed to size a scene with it)."""
 
     energy: object
+    kind: object = None                 # forms.fields kind of the field; None: no field
     gauge: object = None                # None without a field
     time_derivative: object = None
     motion: str = "full"
-    field: bool = True
     m: int = 2                          # ambient dimension of u, q, mu
-    normal_penalty: float = 1e4         # beta of the "normal" metric
+    normal_penalty: float = NORMAL_PENALTY
     fixed_normal: object = None         # n_h on a fixed curved surface (a Function)
-    aux: list = dc_field(default_factory=list)
-    kind: object = None                 # forms.fields kind of the field (default: vector)
+    aux: tuple = ()                     # forms.auxiliary providers (curvature unknowns)
     # "exact": the preconditioner is the Jacobian; "geometry-frozen": the Jacobian of the
     # residual with the field energy's dependence on the geometry frozen (preconditioner_rows)
     preconditioner: str = "exact"
 
-    def __post_init__(self):
-        if self.kind is None:
-            self.kind = KINDS["vector"]
+    @classmethod
+    def of(cls, energy, kind, gauge, time_derivative, motion: str, m: int, curved: bool,
+           preconditioner: str = "exact", fixed_normal=None) -> "FlowModel":
+        """The model of a field of ``kind`` (None: a geometric flow) with this energy: the
+        auxiliary unknowns that carry curvature where the energy needs them on a curved
+        surface (forms.auxiliary.providers)."""
+        aux = auxiliary.providers(energy.needs, motion != "none") if curved else []
+        return cls(energy=energy, kind=kind, gauge=gauge, time_derivative=time_derivative,
+                   motion=motion, m=m, fixed_normal=fixed_normal, aux=tuple(aux),
+                   preconditioner=preconditioner)
+
+    @property
+    def field(self) -> bool:
+        return self.kind is not None
 
     def block_list(self):
         out = []
@@ -133,7 +145,6 @@ def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
     parts, rates, tests = blocks.split(y), blocks.split(ydot), blocks.split(v)
     u = parts.get("u")
     kind, m = model.kind, model.m
-    fam = kind.family
     q = kind.value(parts["q"], m) if "q" in parts else None
     nh = parts.get("nh", model.fixed_normal)
     geo = SurfaceGeometry(mesh, chart, u, quadrature_degree,
@@ -179,6 +190,7 @@ def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
     if q is not None:
         mu = kind.value(parts["mu"], m)
         r, s = kind.value(tests["q"], m), kind.value(tests["mu"], m)
+        fam = kind.family
         if u is not None:
             inj = fam.injected_gauge_term(model.gauge, geo, mu, q, tests["u"])
             if inj is not None:

@@ -57,6 +57,12 @@ class Chart:
     def surface_dim(self) -> int:
         return len(self.fixed) + self.J.ufl_shape[1]
 
+    @classmethod
+    def of_mesh(cls, mesh, m: int) -> "Chart":
+        """The mesh is the reference surface itself (closed surfaces, planar test meshes):
+        J_Y = Jacobian(mesh)."""
+        return cls(J=ufl.Jacobian(mesh), m=m)
+
 
 def _columns(fixed, A):
     """Matrix [fixed columns | A] as a UFL matrix (m x k)."""

@@ -18,16 +18,20 @@ def load(run_dir: Path):
         s = json.loads((run_dir / "summary.json").read_text())
         if not isinstance(s, dict) or "scene" not in s:
             raise ValueError("not a gaugeflow summary")
+        label(s)
         return s, read_energy_csv(run_dir / "energy.csv")
-    except (OSError, ValueError, KeyError) as e:
+    except (OSError, ValueError, KeyError, TypeError) as e:
         raise InputError(f"{run_dir} is not a finished gaugeflow run folder (summary.json, "
                          f"energy.csv): {getattr(e, 'strerror', None) or e}") from None
 
 
 def label(s):
-    f = s["scene"]["flow"]
-    return f["gauge"] if f["gauge"] == f["time_derivative"] else \
-        f"{f['gauge']}/{f['time_derivative']}"
+    """The model of a recorded run: the gauge of a consistent pair, else gauge/time
+    derivative (from the scene summary.json records, read as a run.scene.Scene)."""
+    from run.scene import Scene
+    sc = Scene.from_tables(s["scene"])
+    f = sc.flow
+    return f.gauge if sc.consistent else f"{f.gauge}/{f.time_derivative}"
 
 
 def table(runs) -> str:

@@ -33,7 +33,7 @@ def _surface(kind: str, comm, level=1):
         return surfaces.periodic_rectangle(comm, (1.0, 1.0), (4, 12), "y1")
     sc = scene_mod.validate({"surface": {"kind": kind, "refinement": level},
                              "field": {"kind": "none"}, "energy": {"sigma": 1.0}})
-    return surfaces.SURFACES[kind].build(comm, sc)
+    return sc.surface_kind.build(comm, sc.surface)
 
 
 class _Square:
@@ -241,17 +241,16 @@ def gauge_identity(energy, field_kind: str, gauge: str, comm=None, degree: int =
 
 # -- a short run -------------------------------------------------------------------------------
 def short_run(scene, overrides=(), steps: int = 5, comm=None, out=None) -> dict:
-    """Run a scene (a path or a validated scene dict) for ``steps`` accepted steps with output
+    """Run a scene (a path or a validated run.scene.Scene) for ``steps`` accepted steps with output
     off, in a temporary folder; returns {"rows": energy.csv rows, "law": the run's energy-law
     check (worst_rate_mismatch, energy_balance_error), "status", "problem"}."""
     from mpi4py import MPI
     from run import scene as scene_mod
     from run.driver.run import Run
     comm = comm or MPI.COMM_WORLD
-    sc = scene if isinstance(scene, dict) else scene_mod.load(scene, list(overrides))
-    sc = scene_mod.validate(_with(sc, {"limits": {"max_steps": steps},
-                                       "output": {"vtk": False, "plots": False,
-                                                  "progress": 1e9}}))
+    sc = scene if isinstance(scene, scene_mod.Scene) else scene_mod.load(scene, list(overrides))
+    sc = sc.with_changes({"limits": {"max_steps": steps},
+                          "output": {"vtk": False, "plots": False, "progress": 1e9}})
     tmp = None
     if out is None:
         tmp = tempfile.mkdtemp(prefix="gaugeflow-check-") if comm.rank == 0 else None
@@ -268,14 +267,6 @@ def short_run(scene, overrides=(), steps: int = 5, comm=None, out=None) -> dict:
     law = run.energy_law_check()
     return {"rows": list(run.log.rows) if run.log else [], "law": law, "status": status,
             "problem": run.problem, "out": out}
-
-
-def _with(sc, changes):
-    import copy
-    out = copy.deepcopy(sc)
-    for sec, kv in changes.items():
-        out.setdefault(sec, {}).update(kv)
-    return out
 
 
 # -- the residual against its Jacobian ------------------------------------------------------------

@@ -14,7 +14,7 @@ from petsc4py import PETSc
 
 from gauges.vector import GAUGES, TIME_DERIVATIVES
 from run.process import compat
-from run.problem.compose import build_problem, set_initial_state
+from run.problem import build_problem, set_initial_state
 from run.driver.run import Run
 
 from conftest import make_scene

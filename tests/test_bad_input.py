@@ -118,7 +118,7 @@ def test_repeated_solver_failure_stops_cleanly(capsys, tmp_path):
 
 
 def test_nan_in_state_is_detected(tmp_path):
-    from run.problem.compose import build_problem, set_initial_state
+    from run.problem import build_problem, set_initial_state
     from conftest import make_scene
     sc = make_scene()
     p = build_problem(sc)

@@ -27,7 +27,6 @@ from forms.geometry import SurfaceGeometry
 from run.process import compat
 from run import scene as scene_mod
 from run import surfaces
-from run.problem.compose import build_energy, build_model, unknowns_per_node
 from run.process.errors import InputError
 from run.driver.run import Run
 
@@ -286,9 +285,9 @@ def test_only_the_unknowns_a_scene_calls_for(sections, blocks):
             curved_scene(**base)
         return
     sc = curved_scene(**base)
-    model = build_model(sc, build_energy(sc), 3)
+    model = sc.model()
     assert [b[0] for b in model.block_list()] == blocks
-    assert unknowns_per_node(sc) == 3 * len(blocks)
+    assert sc.unknowns_per_node == 3 * len(blocks)
 
 
 # -- bad curved inputs ------------------------------------------------------------------------------
@@ -342,15 +341,15 @@ def test_residual_jacobian_taylor_curved(case):
                 "solver": {"jacobian": "assembled"}}
     for sec, table in TAYLOR_CASES[case].items():
         sections.setdefault(sec, {}).update(table)
-    from run.problem.compose import build_problem, set_initial_state
+    from run.problem import build_problem, set_initial_state
     from run.solvers.schemes import SCHEMES
     from run.solvers.stepper import TimeStepper
     sc = curved_scene(**sections)
     p = build_problem(sc)
     set_initial_state(p, sc)
-    tm = sc["time"]
-    st = TimeStepper(p, SCHEMES[tm["scheme"]], tm["dt"], tm["adaptive"], tm["rtol"],
-                     tm["atol"], tm["dt_min"], tm["dt_max"], matrix_free=False)
+    tm = sc.time
+    st = TimeStepper(p, SCHEMES[tm.scheme], tm.dt, tm.adaptive, tm.rtol, tm.atol, tm.dt_min,
+                     tm.dt_max, matrix_free=False)
     rng = np.random.default_rng(5 + MPI.COMM_WORLD.rank)
     x = st.x.copy()
     compat.petsc_vec(p.y).copy(x)
@@ -595,7 +594,7 @@ def test_helfrich_variation_matches_f_H_on_a_torus(degree, normal_rate, tangenti
     with c = cos(tube angle). For W = phi n the relative error, for a tangential W (not a
     symmetry) the value relative to the normal one, go to zero; measured P1: 0.29, 0.063,
     0.015 and 7e-3, 1e-3, 2e-4; P2: 3e-3, 2e-4, 1.7e-5 and 7e-4, 6e-5, 4e-6."""
-    from run.problem.compose import build_problem, set_initial_state
+    from run.problem import build_problem, set_initial_state
     R, r = 2.0, 1.0
     a = np.array([0.3, 0.5, 0.8])
     err_n, err_t, h = [], [], []
@@ -745,7 +744,7 @@ def test_fo_variation_tangential_part_matches_FOModel_tangential(kind, degree, g
     the right-hand side built from the discrete q and mu, for a smooth non-symmetric q and W:
     measured relative differences P2 sphere 6.8e-3, 5.0e-4, 3.3e-5 (material), P1 sphere
     0.36, 0.084, 0.020, P1 ellipsoid 0.33, 0.13, 0.036."""
-    from run.problem.compose import build_problem, set_initial_state
+    from run.problem import build_problem, set_initial_state
     keys = {"radius": 1.0} if kind == "sphere" else {"axes": [1.0, 1.0, 1.6]}
     scale = np.array([1.0, 1.0, 1.0]) if kind == "sphere" else np.array([1.0, 1.0, 1.6 ** 2])
     a = np.array([0.3, -0.5, 0.8])

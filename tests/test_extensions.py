@@ -43,7 +43,7 @@ def test_coupling_term_taylor(block):
 def test_coupling_term_closed_form_on_sphere():
     """On a sphere of radius R: <B^2, q> = tr q / R^2 = 0 and |B|^2 = 2/R^2, so the term is
     9/4 L beta^2 * 8 pi = 18 pi L beta^2; the discrete value converges to it."""
-    from run.problem.compose import build_problem, set_initial_state
+    from run.problem import build_problem, set_initial_state
     ext = extension()  # noqa: F841  (registers the term)
     errs = []
     for level in (2, 3):
@@ -52,7 +52,7 @@ def test_coupling_term_closed_form_on_sphere():
         p = build_problem(sc)
         set_initial_state(p, sc)
         E = p.energies()["ldg_coupling"]
-        c = sc["terms"]["ldg_coupling"]
+        c = {t.name: t.values for t in sc.terms}["ldg_coupling"]
         exact = 18 * math.pi * c["L"] * c["beta"] ** 2
         errs.append(abs(E - exact) / exact)
     assert errs[-1] < 0.02 and errs[0] / errs[1] > 2.5, errs

@@ -9,7 +9,7 @@ import pytest
 from gauges.vector import GAUGES
 from run.bench.common import run, scene
 from run.bench.hard import SINGLE, TANGLE, analyse
-from run.problem.compose import build_problem, set_initial_state
+from run.problem import build_problem, set_initial_state
 from run.driver.stability import SymbolCheck, local_growth_order, spectral_abscissa
 
 ILL_POSED = [("upper", "lower"), ("lower", "upper")]

@@ -48,7 +48,7 @@ CASES = {
 }
 
 
-def scene(sections: dict) -> dict:
+def scene(sections: dict):
     if sections["surface"].get("kind", "periodic-rectangle") == "periodic-rectangle":
         return make_scene(output=dict(QUIET), **sections)
     return scene_mod.validate(dict(sections, output=dict(QUIET)))
@@ -103,7 +103,7 @@ def test_fieldsplit_is_refused_on_closed_surfaces(shared_tmp):
 
 
 def _problem(case):
-    from run.problem.compose import build_problem
+    from run.problem import build_problem
     return build_problem(scene({k: dict(v) for k, v in CASES[case].items()}))
 
 
@@ -132,21 +132,21 @@ def test_fieldsplit_separates_algebraic_blocks():
     ("sphere-fixed-large-steps", "none", 2, "lu"), ("sphere-helfrich", "full", 1, "lu")])
 def test_auto_picks_the_fieldsplit_on_the_fixed_p1_rectangle_only(case, motion, degree, expected,
                                                              monkeypatch):
-    import run.linear
+    import run.solvers.linear
     from run.solvers.linear import resolve
-    monkeypatch.setattr(run.linear, "AUTO_MIN_UNKNOWNS", 0)   # (small meshes here)
+    monkeypatch.setattr(run.solvers.linear, "AUTO_MIN_UNKNOWNS", 0)   # (small meshes here)
     sections = {k: dict(v) for k, v in CASES[case].items()}
     sections.setdefault("flow", {})["motion"] = motion
     sections["discretization"] = {"degree": degree}
     sc = scene(sections)
-    assert sc["solver"]["linear"] == "auto"
-    from run.problem.compose import build_problem
+    assert sc.solver.linear == "auto"
+    from run.problem import build_problem
     assert resolve(sc, build_problem(sc)) == expected
 
 
 def test_auto_keeps_lu_on_small_meshes():
     """(below AUTO_MIN_UNKNOWNS the reused LU is as fast: the Jacobian assembly dominates)"""
-    from run.problem.compose import build_problem
+    from run.problem import build_problem
     from run.solvers.linear import AUTO_MIN_UNKNOWNS, resolve
     sections = {k: dict(v) for k, v in CASES["flat-fixed-large-steps"].items()}
     sc = scene(sections)
@@ -159,24 +159,24 @@ def test_auto_keeps_lu_on_small_meshes():
 def test_auto_fieldsplit_threshold_counts_unknowns_times_ranks(monkeypatch, margin, expected):
     """(one MUMPS rank already uses every core through BLAS threads; the fieldsplit gains
     from ranks: the threshold is on unknowns x ranks, exactly)"""
-    import run.linear
-    from run.problem.compose import build_problem
+    import run.solvers.linear
+    from run.problem import build_problem
     sections = {k: dict(v) for k, v in CASES["flat-fixed-large-steps"].items()}
     sc = scene(sections)
     p = build_problem(sc)
-    monkeypatch.setattr(run.linear, "AUTO_MIN_UNKNOWNS",
+    monkeypatch.setattr(run.solvers.linear, "AUTO_MIN_UNKNOWNS",
                         p.describe()["dofs"] * MPI.COMM_WORLD.size + margin)
-    assert run.linear.resolve(sc, p) == expected
+    assert run.solvers.linear.resolve(sc, p) == expected
 
 
 def test_auto_keeps_lu_in_1d(monkeypatch):
     """(the banded LU of the 1D reduction is O(N) already)"""
-    import run.linear
-    from run.problem.compose import build_problem
+    import run.solvers.linear
+    from run.problem import build_problem
     from run.solvers.linear import resolve
-    monkeypatch.setattr(run.linear, "AUTO_MIN_UNKNOWNS", 0)
+    monkeypatch.setattr(run.solvers.linear, "AUTO_MIN_UNKNOWNS", 0)
     sc = make_scene(output=dict(QUIET), flow={"motion": "none"})
-    assert sc["surface"]["symmetry"] == "y1"
+    assert sc.surface.symmetry == "y1"
     assert resolve(sc, build_problem(sc)) == "lu"
 
 
@@ -192,7 +192,7 @@ def test_schur_complement_is_definite_exactly_where_auto_takes_the_fieldsplit(mo
     if MPI.COMM_WORLD.size > 1:
         pytest.skip("a dense serial computation")
     from run.bench.schur_spectrum import spectrum
-    from run.problem.compose import build_problem, set_initial_state
+    from run.problem import build_problem, set_initial_state
     sc = scene({"surface": {"cells": [8, 8], "symmetry": "none"}, "flow": {"motion": motion}})
     p = build_problem(sc)
     set_initial_state(p, sc)
@@ -212,13 +212,13 @@ def test_schur_complement_is_definite_exactly_where_auto_takes_the_fieldsplit(mo
 def test_auto_compresses_the_lu_of_large_2d_problems(monkeypatch):
     """From BLR_MIN_UNKNOWNS, 2D problems that are not the fixed rectangle get the
     block-low-rank LU; 1D keeps the plain banded LU."""
-    import run.linear
-    from run.problem.compose import build_problem
+    import run.solvers.linear
+    from run.problem import build_problem
     from run.solvers.linear import resolve
     sc2 = scene({k: dict(v) for k, v in CASES["flat-small-steps"].items()})
     sc1 = make_scene(output=dict(QUIET))
     p2, p1 = build_problem(sc2), build_problem(sc1)
     assert resolve(sc2, p2) == "lu"                       # (small: below the threshold)
-    monkeypatch.setattr(run.linear, "BLR_MIN_UNKNOWNS", 0)
+    monkeypatch.setattr(run.solvers.linear, "BLR_MIN_UNKNOWNS", 0)
     assert resolve(sc2, p2) == "lu-blr"
     assert resolve(sc1, p1) == "lu"

@@ -14,16 +14,16 @@ from conftest import ROOT
 def test_shipped_scenes_validate_with_the_papers_parameters():
     for name, sym in (("flat_twist_1d", "y1"), ("flat_twist_2d", "none")):
         s = scene_mod.load(ROOT / "run/scenes" / f"{name}.toml")
-        assert s["surface"]["symmetry"] == sym
-        assert (s["energy"]["K"], s["energy"]["omega"]) == (0.1, 0.5)
-        assert s["energy"]["kappa"] == s["energy"]["sigma"] == 0.0   # flat: no bending, no tension
-        assert s["flow"]["mobility"] == 1.0
-        assert s["time"]["t_end"] == 10.0 and s["time"]["dt"] == 1e-4
-        assert s["time"]["dt_max"] == 0.45 and s["time"]["adaptive"] is True
-        Ly, ny = s["surface"]["size"][1], s["surface"]["cells"][1]
+        assert s.surface.symmetry == sym
+        assert (s.energy.K, s.energy.omega) == (0.1, 0.5)
+        assert s.energy.kappa == s.energy.sigma == 0.0   # flat: no bending, no tension
+        assert s.flow.mobility == 1.0
+        assert s.time.t_end == 10.0 and s.time.dt == 1e-4
+        assert s.time.dt_max == 0.45 and s.time.adaptive is True
+        Ly, ny = s.surface.size[1], s.surface.cells[1]
         assert Ly / ny == pytest.approx(1e-2)
-        assert s["flow"]["time_derivative"] == s["flow"]["gauge"]  # consistent by default
-        assert scene_mod.validate(s) == s  # validation is idempotent
+        assert s.flow.time_derivative == s.flow.gauge  # consistent by default
+        assert scene_mod.validate(s.as_dict()) == s  # validation is idempotent
 
 
 @pytest.mark.parametrize("text,value", [
@@ -45,13 +45,13 @@ def test_set_parses_toml_then_plain_string(text, value):
 def test_overrides_reach_the_validated_scene():
     s = scene_mod.load(ROOT / "run/scenes/flat_twist_1d.toml",
                        ["flow.gauge=lower", "flow.time_derivative=upper", "time.t_end=0.5"])
-    assert (s["flow"]["gauge"], s["flow"]["time_derivative"]) == ("lower", "upper")
-    assert s["output"]["times"] == [0.0, 0.016, 0.5]  # beyond t_end dropped, t_end added
+    assert (s.flow.gauge, s.flow.time_derivative) == ("lower", "upper")
+    assert list(s.output.times) == [0.0, 0.016, 0.5]  # beyond t_end dropped, t_end added
 
 
 def test_petsc_table_is_free_form_but_typed():
     s = scene_mod.validate({"petsc": {"snes_rtol": 1e-8, "ksp_type": "gmres"}})
-    assert s["petsc"] == {"snes_rtol": 1e-8, "ksp_type": "gmres"}
+    assert s.petsc_options == {"snes_rtol": 1e-8, "ksp_type": "gmres"}
     with pytest.raises(InputError, match="petsc.x"):
         scene_mod.validate({"petsc": {"x": [1, 2]}})
 

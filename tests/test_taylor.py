@@ -92,7 +92,7 @@ def test_energy_term_taylor(term, block, degree, symmetry):
 def test_flow_residual_jacobian_taylor(gauge, td):
     """F(y + h d, ydot + shift h d) - F(y, ydot) - h J d = O(h^2), J = dF/dy + shift dF/dydot:
     the exact Jacobian that TS assembles, for all 16 gauge x time-derivative pairs."""
-    from run.problem.compose import build_problem, set_initial_state
+    from run.problem import build_problem, set_initial_state
     sc = make_scene(flow={"gauge": gauge, "time_derivative": td},
                     surface={"displacement": ["0.05*sin(2*pi*y)", "0.02*cos(2*pi*y)"]})
     p = build_problem(sc)

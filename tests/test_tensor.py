@@ -173,7 +173,7 @@ def test_extrinsic_on_sphere_closed_form(kind):
         E = p.energies()
         q2 = p._scalar(compat.compile_form(
             p.kind.norm2(p.geo, p.kind.value(p.flow.blocks.split(p.y)["q"], 3)) * p.geo.dA))
-        Lc = sc["energy"]["L"]
+        Lc = sc.energy.L
         errs.append(abs(E["extrinsic"] - Lc / 1.5 ** 2 * q2) / (Lc / 1.5 ** 2 * q2))
     assert errs[-1] < 0.02
     assert errs[0] / errs[1] > 2.5, errs
@@ -194,7 +194,7 @@ def make_curved(kind, level, **surface):
 
 
 def api_problem(sc):
-    from run.problem.compose import build_problem, set_initial_state
+    from run.problem import build_problem, set_initial_state
     p = build_problem(sc)
     set_initial_state(p, sc)
     return p
@@ -215,7 +215,7 @@ def qtensor_scene(**sections):
 def test_flow_residual_jacobian_taylor_tensor(gauge, td):
     """F(y + h d, ydot + shift h d) - F - h J d = O(h^2) for the 2D Q-tensor flow, all 36
     pairs (the Jacobian TS assembles)."""
-    from run.problem.compose import build_problem, set_initial_state
+    from run.problem import build_problem, set_initial_state
     sc = qtensor_scene(flow={"gauge": gauge, "time_derivative": td},
                        surface={"symmetry": "none", "cells": [4, 4],
                                 "displacement": ["0.05*sin(2*pi*y)", "0.02*cos(2*pi*x)"]},
@@ -233,11 +233,8 @@ def test_qtensor_stays_in_Q_on_a_moving_sphere(tmp_path):
     trace-free to round-off (the unknowns parameterize Sym_0) and tangential, |q n| / |q| =
     O(h) (the continuous normal field)."""
     from run.driver.run import Run
-    sc = make_curved("qtensor", 2)
-    sc["flow"]["motion"] = "normal"
-    sc["energy"]["kappa"] = 0.5
-    from run import scene as scene_mod
-    sc = scene_mod.validate(sc)
+    sc = make_curved("qtensor", 2).with_changes({"flow": {"motion": "normal"},
+                                                 "energy": {"kappa": 0.5}})
     r = Run(sc, tmp_path / "r", echo=lambda *a, **k: None)
     r.execute()
     p = r.problem

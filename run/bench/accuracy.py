@@ -134,8 +134,8 @@ class Case:
         c = s.get("counters", {})
         w = s.get("wall_time_s", {})
         row = {"study": study, "method": method, "dim": self.dim, "degree": self.degree,
-               "cells": "x".join(map(str, self.sc["surface"]["cells"])),
-               "scheme": self.sc["time"]["scheme"], "status": self.r.status,
+               "cells": "x".join(map(str, self.sc.surface.cells)),
+               "scheme": self.sc.time.scheme, "status": self.r.status,
                "steps": c.get("steps"), "newton_iterations": c.get("newton_iterations"),
                "wall_s": w.get("time_stepping", math.nan),
                "compile_s": w.get("form_compilation", math.nan), **extra}

@@ -15,14 +15,14 @@ from run.process.errors import RunStopped
 SCENES = Path(__file__).resolve().parent.parent / "scenes"
 
 
-def scene(name: str, overrides=()) -> dict:
+def scene(name: str, overrides=()):
     """A shipped scene (flat_twist_1d / flat_twist_2d) with overrides, without output files
     except energy.csv and summary.json."""
     base = ["output.vtk=false", "output.plots=false", "output.progress=1e9"]
     return scene_mod.load(SCENES / f"{name}.toml", base + list(overrides))
 
 
-def run(sc: dict, out: Path, on_snapshot=None, comm=MPI.COMM_WORLD):
+def run(sc, out: Path, on_snapshot=None, comm=MPI.COMM_WORLD):
     """Run a scene quietly; returns the Run (``.stop`` is set if it stopped early)."""
     from run.driver.run import Run
     r = Run(sc, out, comm, echo=lambda *a, **k: None, overwrite=True)

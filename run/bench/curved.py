@@ -28,7 +28,7 @@ from .hard import analyse
 QUIET = {"vtk": False, "plots": False, "progress": 1e9, "times": []}
 
 
-def resumable(sc: dict, out: Path):
+def resumable(sc, out: Path):
     """run(sc, out), or with GAUGEFLOW_BENCH_RESUME=1 the finished run already in ``out``
     (same scene, completed or stopped): a long benchmark cut short is finished without
     recomputing its cases."""
@@ -39,7 +39,7 @@ def resumable(sc: dict, out: Path):
     f = Path(out) / "summary.json"
     if os.environ.get("GAUGEFLOW_BENCH_RESUME") == "1" and f.exists():
         s = json.loads(f.read_text())
-        if s.get("scene") == json.loads(json.dumps(sc)) and s.get("status") in (
+        if s.get("scene") == json.loads(json.dumps(sc.as_dict())) and s.get("status") in (
                 "completed", "stopped") and "total" in s.get("wall_time_s", {}) and \
                 (s.get("stop") or {}).get("kind") != "killed":
             stop = RunStopped(s["stop"]["kind"], s["stop"]["message"], s["stop"].get("t")) \
@@ -49,7 +49,7 @@ def resumable(sc: dict, out: Path):
     return run(sc, out)
 
 
-def make(**sections) -> dict:
+def make(**sections):
     data = {"output": dict(QUIET)}
     for sec, table in sections.items():
         data.setdefault(sec, {}).update(table)

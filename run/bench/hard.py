@@ -86,7 +86,7 @@ def analyse(r) -> dict:
 
 def pair_evidence(g, td, work: Path, spectra_ny, stop_ny, echo):
     """Symbol at t = 0 (1D and 2D), spectral abscissa under refinement, stop times."""
-    from run.problem.compose import build_problem, set_initial_state
+    from run.problem import build_problem, set_initial_state
     from run.driver.stability import SymbolCheck, local_growth_order, spectral_abscissa
     out = {}
     for dim in ("1D", "2D"):

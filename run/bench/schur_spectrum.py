@@ -59,7 +59,7 @@ def _main(ctx, argv):
     from mpi4py import MPI
     ctx.comm = MPI.COMM_WORLD
     from run.bench.common import scene
-    from run.problem.compose import build_problem, set_initial_state
+    from run.problem import build_problem, set_initial_state
     from run.solvers.linear import block_index_sets
     sc = scene("flat_twist_2d", [f"surface.cells=[{a.cells}, {a.cells}]"] + a.set)
     p = build_problem(sc, ctx.comm)

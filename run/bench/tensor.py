@@ -42,11 +42,10 @@ def consistent(work: Path, quick: bool) -> list[dict]:
     for g in SIX:
         sc = scene("flat_qtensor_1d", [f"flow.gauge={g}"] + (["time.t_end=1"] if quick else []))
         r = resumable(sc, work / f"six_{g}")
-        snaps = r.summary.get("snapshots") or r.summary.get("energy_at_snapshots") or []
         e = read_energy_csv(Path(r.out) / "energy.csv")
         row = {"model": f"{g}/{g}", "status": r.status, "steps": len(e["t"]) - 1,
                "wall_s": r.summary["wall_time_s"].get("time_stepping", float("nan"))}
-        for t in sc["output"]["times"]:
+        for t in sc.output.times:
             k = int(np.argmin(np.abs(e["t"] - t)))
             row[f"E({t:g})"] = float(e["energy"][k]) if abs(e["t"][k] - t) < 1e-9 + 1e-6 * t \
                 else float("nan")
@@ -115,7 +114,7 @@ def hard(work: Path, quick: bool) -> list[dict]:
             sets = sets[:1] + ["time.t_end=10", "output.times=[0.0,1.0,10.0]"]
         sc = scene(sc_name, sets + (["time.t_end=1"] if quick and "flat" in sc_name else []))
         if "annihilate" in name:
-            sc["output"]["vtk"] = False
+            sc = sc.with_changes({"output": {"vtk": False}})
         r = resumable(sc, work / ("hard_" + "".join(c if c.isalnum() else "_" for c in name)))
         a = analyse(r)
         d = _defects(r.out)

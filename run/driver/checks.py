@@ -22,14 +22,14 @@ class StepSize:
         self.run = run
 
     def check(self, t, t_new, dt, target):
-        tm = self.run.scene["time"]
-        if dt < tm["dt_min"] and t_new < target - self.run.eps:
+        tm = self.run.scene.time
+        if dt < tm.dt_min and t_new < target - self.run.eps:
             unstable = self.run.diagnosis.unstable(t_new, f"the step size fell to {dt:.3g}")
             if unstable is not None:
                 raise unstable
             raise RunStopped("dt-underflow",
                              f"the step size fell to {dt:.3g} < time.dt_min = "
-                             f"{tm['dt_min']:g} at t={t_new:.6g}: the solution is "
+                             f"{tm.dt_min:g} at t={t_new:.6g}: the solution is "
                              "approaching a singularity (or time.dt_min is too large)", t_new)
 
 
@@ -43,7 +43,7 @@ class StateIsSound:
         try:
             # the smallest oriented area ratio goes into the step's row (orientation_min)
             self.run.omin = self.run.problem.check_state(t_new,
-                                                         self.run.scene["output"]["tangle_tol"])
+                                                         self.run.scene.output.tangle_tol)
         except RunStopped as stop:
             unstable = self.run.diagnosis.unstable(t_new, f"the surface folded ({stop})") \
                 if stop.kind == "tangled" else None
@@ -57,7 +57,7 @@ class MeshQuality:
 
     def __init__(self, run):
         self.run = run
-        self.tol = run.scene["output"]["min_angle"]
+        self.tol = run.scene.output.min_angle
 
     def check(self, t, t_new, dt, target):
         angle, at = self.run.problem.min_angle(where=True)
@@ -83,10 +83,10 @@ class WellPosed:
     def check(self, t, t_new, dt, target):
         w, where = self.symbol.worst()
         if w < -1e-8:
-            f = self.run.scene["flow"]
+            f = self.run.scene.flow
             raise RunStopped(
                 "ill-posed",
-                f"flow.gauge = {f['gauge']} with flow.time_derivative = {f['time_derivative']} "
+                f"flow.gauge = {f.gauge} with flow.time_derivative = {f.time_derivative} "
                 f"is ill-posed at t={t_new:.6g}: the linearized flow grows short waves like "
                 f"exp(lambda K k^4 c t) with c = {-w:.3g} |q|^2 > 0 near (y1, y2) = "
                 f"({where[0]:.3g}, {where[1]:.3g}) ({self._why()}, "
@@ -114,7 +114,7 @@ class MaxSteps:
 
     def check(self, t, t_new, dt, target):
         self.n += 1
-        limit = self.run.scene["limits"]["max_steps"]
+        limit = self.run.scene.limits.max_steps
         if self.n > limit:
             raise RunStopped("max-steps", f"{limit} steps were taken by t={t:.6g} "
                              f"(limits.max_steps = {limit}); raise limits.max_steps or "
@@ -142,7 +142,7 @@ class EnergyDecreases:
         scale = max(abs(E_prev), abs(r.E0))
         if not (rise > self.noise * scale and rise > 1e-14 * abs(r.E0)):
             return None
-        if dt / 2 < r.scene["time"]["dt_min"]:
+        if dt / 2 < r.scene.time.dt_min:
             raise RunStopped("dt-underflow", f"the energy of this consistent pair rises "
                              f"at t={r.t:.6g} even with steps of {dt / 2:.3g} < "
                              f"time.dt_min: the discrete flow is not dissipative here", r.t)
@@ -162,22 +162,20 @@ class FiniteEnergy:
 
 def state_checks(run) -> list:
     """The state checks a scene calls for (the symbol only for inconsistent pairs)."""
-    f = run.scene["flow"]
+    sc = run.scene
     checks = [StepSize(run), StateIsSound(run), MaxSteps(run)]
-    if run.problem.geo.codim == 1 and run.problem.has("u") and \
-            run.scene["output"]["min_angle"] > 0:
+    if run.problem.geo.codim == 1 and run.problem.has("u") and sc.output.min_angle > 0:
         checks.append(MeshQuality(run))
     # the principal-symbol check is derived for the flat in-plane flow (run/stability.py)
-    if f["check_well_posed"] and f["gauge"] != f["time_derivative"] and \
+    if sc.flow.check_well_posed and not sc.consistent and \
             run.problem.has("q") and run.problem.geo.codim == 0 and run.problem.has("u"):
         checks.append(WellPosed(run))
     return checks
 
 
 def energy_checks(run) -> list:
-    f, tm = run.scene["flow"], run.scene["time"]
     checks = []
-    if tm["energy_control"] and f["gauge"] == f["time_derivative"]:
+    if run.scene.time.energy_control and run.scene.consistent:
         checks.append(EnergyDecreases(run))
     return checks + [FiniteEnergy(run)]
 
@@ -203,16 +201,16 @@ class Diagnosis:
 
     def unstable(self, t, what):
         """For an inconsistent pair whose energy rose before the run got stuck."""
-        f = self.run.scene["flow"]
+        f = self.run.scene.flow
         rise = self.energy_rise()
-        if f["gauge"] == f["time_derivative"] or rise is None:
+        if self.run.scene.consistent or rise is None:
             return None
         last = self.run.last_row
         return RunStopped(
             "unstable",
             f"{what} at t={t:.6g} after the energy rose from {rise[1]:.4g} (t={rise[0]:.4g}) "
-            f"to {rise[2]:.4g}: for this inconsistent pair ({f['gauge']} gauge, "
-            f"{f['time_derivative']} time derivative) the extra term <dE/dq, (Phi - Psi) q> = "
+            f"to {rise[2]:.4g}: for this inconsistent pair ({f.gauge} gauge, "
+            f"{f.time_derivative} time derivative) the extra term <dE/dq, (Phi - Psi) q> = "
             f"{last['gauge_rate']:.3g} outweighs the dissipation {last['dissipation']:.3g}; the "
             "flow is unstable from this state (ill-posed if it happens earlier on finer meshes: "
             "docs/hard_cases.md)", t)

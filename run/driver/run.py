@@ -21,11 +21,11 @@ from run.driver import checks
 from run import outdir
 from run.process import signals
 from run.output import writers
-from run.problem.compose import build_problem, matrix_free, set_initial_state
+from run.problem.compose import build_problem
+from run.problem.initial import set_initial_state
 from run.process.errors import InputError, RunStopped
 from run.output.formats import EnergyLog
 from run.solvers.linear import LINEAR, resolve as resolve_linear
-from run.solvers.schemes import SCHEMES
 from run.solvers.stepper import TimeStepper
 from run.driver.stopping import Stopping
 from run.driver.timeloop import TimeLoop
@@ -74,7 +74,7 @@ class Run(TimeLoop, Stopping):
         self.warnings: list[str] = []
         self.t = 0.0
         self.E0 = None
-        self.eps = 1e-12 * scene["time"]["t_end"]
+        self.eps = 1e-12 * scene.time.t_end
         self.phase = "setup"
 
     # -- the run ----------------------------------------------------------------------------
@@ -142,16 +142,15 @@ class Run(TimeLoop, Stopping):
                    + (["tangency_rate"] if "tangency" in p._rates else [])
                    + list(p.geometry_measures()))
         self.log = EnergyLog(self.folder, columns)
-        tm = sc["time"]
+        tm = sc.time
         linear = LINEAR[resolve_linear(sc, p)]
         self.linear_solver = linear.name
         self.echo(f"  linear solver: {linear.name} ({linear.description})")
-        if linear.reuse is not None and sc["solver"]["reuse_preconditioner"] == 0:
+        if linear.reuse is not None and sc.solver.reuse_preconditioner == 0:
             p.reuse = linear.reuse
-        self.stepper = TimeStepper(p, SCHEMES[tm["scheme"]], tm["dt"], tm["adaptive"],
-                                   tm["rtol"], tm["atol"], tm["dt_min"], tm["dt_max"],
-                                   matrix_free=matrix_free(sc),
-                                   error_control=tm["error_control"], linear=linear)
+        self.stepper = TimeStepper(p, sc.scheme, tm.dt, tm.adaptive, tm.rtol, tm.atol,
+                                   tm.dt_min, tm.dt_max, matrix_free=sc.matrix_free,
+                                   error_control=tm.error_control, linear=linear)
         self.state_checks = checks.state_checks(self)
         self.energy_checks = checks.energy_checks(self)
         self.diagnosis = checks.Diagnosis(self)
@@ -160,15 +159,15 @@ class Run(TimeLoop, Stopping):
 
     def _headline(self, p) -> str:
         sc = self.scene
-        f, s = sc["flow"], sc["surface"]
-        field = (f"{f['gauge']} gauge, {f['time_derivative']} time derivative"
+        f, s = sc.flow, sc.surface
+        field = (f"{f.gauge} gauge, {f.time_derivative} time derivative"
                  if p.has("q") else "no field")
-        if s["kind"] == "periodic-rectangle":
-            where = "1D reduction (y1-invariant)" if s["symmetry"] == "y1" else "2D"
+        if sc.flat:
+            where = "1D reduction (y1-invariant)" if sc.reduced else "2D"
         else:
             surf = p.surface
-            where = (f"{s['kind']} (refinement {s['refinement']}, P{surf.geometry_degree} "
-                     f"geometry, h = {surf.h:.3g}), motion {f['motion']}")
+            where = (f"{s.kind} (refinement {s.refinement}, P{surf.geometry_degree} "
+                     f"geometry, h = {surf.h:.3g}), motion {f.motion}")
         return f"{field}, {where}"
 
     def _warn(self, msg: str):

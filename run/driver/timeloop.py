@@ -44,9 +44,9 @@ class TimeLoop:
 
     def _loop(self):
         sc, p, st = self.scene, self.problem, self.stepper
-        tm, outp = sc["time"], sc["output"]
-        t_end, eps = tm["t_end"], self.eps
-        snaps = sorted(set(float(x) for x in outp["times"]))
+        tm, outp = sc.time, sc.output
+        t_end, eps = tm.t_end, self.eps
+        snaps = sorted(set(float(x) for x in outp.times))
         ts = st.ts
         E = p.energies()
         law = p.energy_law()
@@ -59,22 +59,22 @@ class TimeLoop:
             self.snapshots.snapshot(0.0, E["energy"])
             snaps.pop(0)
         self.E0 = E["energy"]
-        if tm["adaptive"] and law["rate_predicted"] < 0:
+        if tm.adaptive and law["rate_predicted"] < 0:
             # TSAdapt has no error estimate for the first step: start with a step over which
             # the energy changes by at most 1% (very fast initial transients, e.g. cells
             # compressed 10:1, would otherwise be stepped over blindly)
-            dt0 = min(tm["dt"], max(tm["dt_min"], 1e-2 * abs(self.E0 / law["rate_predicted"])))
+            dt0 = min(tm.dt, max(tm.dt_min, 1e-2 * abs(self.E0 / law["rate_predicted"])))
             ts.setTimeStep(dt0)
         t_loop = time.perf_counter()
         last_print = -1e9
         nsteps = 0
         prev_newton = prev_rej = 0
-        nominal = tm["dt"]  # the prescribed step when adaptivity is off
+        nominal = tm.dt  # the prescribed step when adaptivity is off
         t = 0.0
         while t < t_end - eps:
             self._sync()
-            dt_try = ts.getTimeStep() if tm["adaptive"] else nominal
-            dt_try = min(dt_try, tm["dt_max"])
+            dt_try = ts.getTimeStep() if tm.adaptive else nominal
+            dt_try = min(dt_try, tm.dt_max)
             target = snaps[0] if snaps else t_end
             dt_try = landing_step(dt_try, target - t)
             ts.setTimeStep(dt_try)
@@ -106,11 +106,11 @@ class TimeLoop:
             nsteps += 1
             if nsteps == 1:
                 self._unused_options()
-            nominal = min(nominal * tm["growth"], tm["dt_max"])
+            nominal = min(nominal * tm.growth, tm.dt_max)
             if snaps and t >= snaps[0] - eps:
                 self.snapshots.snapshot(snaps.pop(0), E_new["energy"])
             now = time.perf_counter()
-            if now - last_print >= outp["progress"] or t >= t_end - eps:
+            if now - last_print >= outp.progress or t >= t_end - eps:
                 last_print = now
                 self.echo(f"  t={t:<10.5g} dt={dt:<9.3g} E={E_new['energy']:<12.6g} "
                           f"dE/dt={row['rate_measured']:<11.4g} pred={law['rate_predicted']:<11.4g}"

@@ -56,7 +56,7 @@ class Snapshots:
             self.states.append(state)
         else:
             self.last = state
-        if not self.run.scene["output"]["vtk"]:
+        if not self.run.scene.output.vtk:
             return
         fm, D = self.flat_mesh, state["D"]
         Y = fm.reference_points()
@@ -131,7 +131,7 @@ class SurfaceSnapshots:
                 self._write_defects()
         else:
             self.last = state
-        if not self.run.scene["output"]["vtk"]:
+        if not self.run.scene.output.vtk:
             return
         pdata = {"displacement": state["u"], "normal": state["normal"], "H": state["H"],
                  "Y": state["Y"]}
@@ -162,8 +162,7 @@ class SurfaceSnapshots:
 
 def snapshots_for(run):
     """The snapshot writer of the run's surface kind."""
-    flat = run.scene["surface"]["kind"] == "periodic-rectangle"
-    return Snapshots(run) if flat else SurfaceSnapshots(run)
+    return Snapshots(run) if run.scene.flat else SurfaceSnapshots(run)
 
 
 class Plots:
@@ -174,19 +173,17 @@ class Plots:
 
     def write(self, snapshots: Snapshots):
         r = self.run
-        if r.rank != 0 or not r.scene["output"]["plots"] or r.log is None or not r.log.rows:
+        if r.rank != 0 or not r.scene.output.plots or r.log is None or not r.log.rows:
             return
         from run.output import plots  # (matplotlib costs 0.2-0.3 s of start-up: only when plotting)
         rows = r.log.rows
         cols = {k: np.array([plots.finite_or_nan(row.get(k)) for row in rows], dtype=float)
                 for k in ("t", "dt", "energy", "rate_measured", "rate_predicted",
                           "rate_predicted_step")}
-        f = r.scene["flow"]
-        label = f"{f['gauge']}/{f['time_derivative']}" if r.problem.has("q") else \
-            r.scene["surface"]["kind"]
-        sc = r.scene["surface"]
-        where = f"{sc['cells']} cells" if sc["kind"] == "periodic-rectangle" else \
-            f"{sc['kind']}, refinement {sc['refinement']}"
+        f, sc = r.scene.flow, r.scene.surface
+        label = f"{f.gauge}/{f.time_derivative}" if r.problem.has("q") else sc.kind
+        where = f"{list(sc.cells)} cells" if r.scene.flat else \
+            f"{sc.kind}, refinement {sc.refinement}"
         title = f"{label}: P{r.problem.degree}, {where}"
         if r.stop is not None and r.stop.t is not None:
             title += f" (stopped: {r.stop.kind} at t={r.stop.t:.4g})"
@@ -239,7 +236,7 @@ class Summary:
         s = {
             "status": r.status,
             "scene_file": r.scene_path,
-            "scene": r.scene,
+            "scene": r.scene.as_dict(),
             "versions": self._versions,
             "mpi_ranks": r.comm.size,
             "wall_time_s": {k: v for k, v in r.wall.items() if k != "start"},

@@ -3,3 +3,5 @@ the unknowns the model calls for), the initial state, and GradientFlow -- the st
 its rate, the compiled forms of forms/, and what is measured at a state.
 """
 from run.problem.gradient_flow import GradientFlow  # noqa: F401
+from run.problem.compose import build_problem  # noqa: F401,E402
+from run.problem.initial import set_initial_state  # noqa: F401,E402

@@ -1,29 +1,30 @@
-"""Scenes: TOML files describing one run, validated against run.schema.
+"""Validation of a scene: every key against run.scene.schema, then the checks that involve
+several keys, the surface kind, the field kind and the limits.
 
 Every key has a type, a default and a check; an unknown key, a wrong type, a value out of
 range or a request beyond ``[limits]`` is an ``InputError`` naming the key, the value as it
-was typed (abbreviated if long) and what is allowed. ``--set key=value`` overrides any key;
-the value is parsed as TOML and, where that fails, taken as a plain string.
+was typed (abbreviated if long) and what is allowed. What differs between surface kinds and
+field kinds comes from their registries (run.surfaces.SURFACES, forms.fields.KINDS): their
+defaults, their keys, the number of expressions they take.
 
-Nothing here needs PETSc or dolfinx: a scene is checked completely before they start.
+The TOML tables are checked and completed here; the result is a frozen run.scene.Scene.
 """
 from __future__ import annotations
 
 import copy
-import math
 import difflib
-import os
-import stat
-import tomllib
+import math
 from pathlib import Path
 
+from forms.energies import TERMS
+from forms.fields import KINDS
 from run.process.errors import InputError
 from run.scene.expressions import Expression
-from run.scene.schema import (CURVED_DEFAULTS, CURVED_ONLY, FLAT_ONLY, INT64, KIND_DEFAULTS, KIND_KEYS,
-                     MAX_PETSC_ENTRIES, MAX_SCENE_BYTES, MAX_STRING, NUM, SCHEMA, type_name)
+from run.scene.scene import Scene
+from run.scene.schema import (CURVED_ONLY, FLAT_ONLY, INT64, MAX_PETSC_ENTRIES, MAX_STRING, NUM,
+                              SCHEMA, type_name)
 from run.scene.tomltext import abbreviate, show
-
-REQUIRED_SECTIONS = ("surface",)
+from run.surfaces import SURFACES
 
 
 def _suggest(name, options):
@@ -34,40 +35,6 @@ def _suggest(name, options):
 def defaults() -> dict:
     return {sec: {k: copy.deepcopy(key.default) for k, key in keys.items()}
             for sec, keys in SCHEMA.items()}
-
-
-def parse_value(text: str):
-    """TOML value, or the plain string where the text is not TOML."""
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-    except RecursionError:
-        raise InputError(f"--set value {abbreviate(text, 40)!r} is nested too deeply") from None
-
-
-def apply_override(data: dict, assignment: str):
-    if not isinstance(assignment, str) or "=" not in assignment:
-        raise InputError(f"--set {abbreviate(str(assignment), 60)!r}: expected key=value, "
-                         "e.g. flow.gauge=upper")
-    key, text = assignment.split("=", 1)
-    key = key.strip()
-    parts = key.split(".")
-    if len(parts) == 3 and parts[0] == "terms" and all(parts):
-        # --set terms.NAME.coefficient=value
-        t = data.setdefault("terms", {})
-        if not isinstance(t, dict) or not isinstance(t.setdefault(parts[1], {}), dict):
-            raise InputError(f"--set {key!r}: terms.{parts[1]} is not a table in the scene")
-        t[parts[1]][parts[2]] = parse_value(text.strip())
-        return
-    if len(parts) != 2 or not all(parts):
-        raise InputError(f"--set {abbreviate(key, 60)!r}: keys look like section.name, e.g. "
-                         f"energy.K (sections: {', '.join(SCHEMA)})")
-    sec, name = parts
-    data.setdefault(sec, {})
-    if not isinstance(data[sec], dict):
-        raise InputError(f"--set {key!r}: {sec!r} is not a table in the scene")
-    data[sec][name] = parse_value(text.strip())
 
 
 def _too_big(v, depth=0) -> str | None:
@@ -81,13 +48,8 @@ def _too_big(v, depth=0) -> str | None:
         return f"is an integer of {len(str(abs(v)))} digits; scene integers must fit in 64 bits"
     if isinstance(v, str) and len(v) > MAX_STRING:
         return f"is a string of {len(v)} characters (at most {MAX_STRING})"
-    if isinstance(v, list):
-        for x in v:
-            msg = _too_big(x, depth + 1)
-            if msg:
-                return msg
-    if isinstance(v, dict):
-        for x in v.values():
+    if isinstance(v, (list, dict)):
+        for x in (v if isinstance(v, list) else v.values()):
             msg = _too_big(x, depth + 1)
             if msg:
                 return msg
@@ -114,9 +76,9 @@ def _check_value(sec, k, v):
     return v
 
 
-def validate(data: dict, base: Path | None = None) -> dict:
-    """Scene with defaults filled in; raises InputError on the first problem. ``base`` is the
-    folder relative paths (surface.file) are taken from (the scene file's)."""
+def validate(data: dict, base: Path | None = None) -> Scene:
+    """The Scene of TOML tables, defaults filled in; raises InputError on the first problem.
+    ``base`` is the folder relative paths (surface.file) are taken from (the scene file's)."""
     if not isinstance(data, dict):
         raise InputError("a scene is a TOML table")
     out = defaults()
@@ -149,50 +111,47 @@ def validate(data: dict, base: Path | None = None) -> dict:
             given.add((sec, k))
     _surface_checks(out, given, base)
     _cross_checks(out)
-    _limits(out)
-    from run.solvers.linear import linear_solver
-    linear_solver(out)     # (solver.linear against the surface, before anything is built)
-    return out
+    scene = Scene.from_tables(out)
+    _limits(scene)
+    _linear_solver(scene)
+    return scene
 
 
 def _surface_checks(s: dict, given: set, base: Path | None):
     """Keys that belong to the surface kind, defaults of closed surfaces, the number of
     components and the coordinates the expressions may use, what the scene calls for."""
     kind = s["surface"]["kind"]
-    flat = kind == "periodic-rectangle"
+    surface = SURFACES[kind]
+    flat = surface.flat
+    m = 2 if flat else 3
     # (a key given with its default value changes nothing: validated scenes validate again)
     changed = {(sec, k) for sec, k in given if s[sec][k] != SCHEMA[sec][k].default}
     wrong = (CURVED_ONLY if flat else FLAT_ONLY) & changed
     for sec, k in sorted(wrong):
-        where = "a closed surface (sphere, ellipsoid, torus, mesh)" if flat else \
-            "the flat periodic rectangle"
+        closed = ", ".join(n for n, sk in SURFACES.items() if not sk.flat)
+        where = f"a closed surface ({closed})" if flat else "the flat periodic rectangle"
         raise InputError(f"{sec}.{k} only applies to {where}, not to surface.kind = "
                          f"{show(kind)}")
-    for other, key in KIND_KEYS.items():
-        if ("surface", key) in changed and other != kind:
-            raise InputError(f"surface.{key} belongs to surface.kind = \"{other}\", not "
-                             f"{show(kind)}")
+    for other in SURFACES.values():
+        for key in other.own_keys:
+            if ("surface", key) in changed and other.name != kind:
+                raise InputError(f"surface.{key} belongs to surface.kind = \"{other.name}\", "
+                                 f"not {show(kind)}")
     if not flat:
-        for (sec, k), v in CURVED_DEFAULTS.items():
-            if (sec, k) not in given:
-                s[sec][k] = list(v)
-        for (sec, k), v in KIND_DEFAULTS.get(kind, {}).items():
-            if (sec, k) not in given:
-                s[sec][k] = v
-    ncomp = 2 if flat else 3
+        # defaults with the three Cartesian components of a closed surface
+        if ("surface", "displacement") not in given:
+            s["surface"]["displacement"] = ["0"] * m
+        if ("field", "initial") not in given:
+            s["field"]["initial"] = list(KINDS["vector"].default_initial[m])
+        for k, v in surface.defaults.items():
+            if ("surface", k) not in given:
+                s["surface"][k] = v
     allowed = {"x", "y"} if flat else {"x", "y", "z"}
-    _field_checks(s, given, changed, flat)
+    _field_checks(s, given, changed, m)
     _terms_checks(s, flat)
     for sec, key in (("surface", "displacement"), ("field", "initial"), ("field", "director")):
         v = s[sec][key]
-        if key != "displacement":
-            for e in v:
-                extra = Expression(e).names & {"x", "y", "z"} - allowed
-                if extra:
-                    raise InputError(f"{sec}.{key} = {show(v)}: {sorted(extra)[0]} is not a "
-                                     "coordinate of the flat rectangle (x, y)")
-            continue
-        if len(v) != ncomp:
+        if key == "displacement" and len(v) != m:
             raise InputError(f"{sec}.{key} = {show(v)}: must be a list of "
                              f"{'two' if flat else 'three'} expressions (one per Cartesian "
                              f"component on {'the flat rectangle' if flat else 'a closed surface'})")
@@ -202,9 +161,9 @@ def _surface_checks(s: dict, given: set, base: Path | None):
                 raise InputError(f"{sec}.{key} = {show(v)}: {sorted(extra)[0]} is not a "
                                  "coordinate of the flat rectangle (x, y)")
     f, e = s["flow"], s["energy"]
-    if kind == "mesh":
+    if surface.from_file:
         _mesh_file(s, base)
-    if s["field"]["kind"] == "none":
+    if s["field"]["kind"] not in KINDS:      # field.kind = "none": a geometric flow
         for k in ("K", "omega"):
             if ("energy", k) in changed:
                 raise InputError(f"energy.{k} needs a field; field.kind = \"none\"")
@@ -222,7 +181,7 @@ def _surface_checks(s: dict, given: set, base: Path | None):
         raise InputError("flow.motion = \"normal\" on the flat in-plane rectangle: it has no "
                          "normal motion (use \"full\" or \"none\")")
     if f["motion"] == "none":
-        if s["field"]["kind"] == "none":
+        if s["field"]["kind"] not in KINDS:
             raise InputError("flow.motion = \"none\" and field.kind = \"none\": nothing "
                              "evolves")
         for k in ("kappa", "sigma"):
@@ -245,36 +204,25 @@ def _surface_checks(s: dict, given: set, base: Path | None):
                          "constraints.volume is on")
 
 
-#: field.initial when it is not given, by field kind (flat, closed surface); qtensor starts
-#: from field.director and field.order instead
-FIELD_DEFAULTS = {
-    "scalar": (["cos(2*pi*y)"], ["z"]),
-    "tensor": (["1", "0", "0", "-1"], ["y*y", "-x*y", "0", "-x*y", "x*x", "0", "0", "0", "0"]),
-}
-DIRECTOR_DEFAULTS = (["1", "0"], ["-y", "x", "0"])
-
-
-def _field_checks(s: dict, given: set, changed: set, flat: bool):
+def _field_checks(s: dict, given: set, changed: set, m: int):
     """field.kind against field.initial / director / order, the energy keys of the kind and
-    the gauges of its tensor order; fills the kind's defaults."""
-    from forms.fields import KINDS
-    from gauges import FAMILIES
-    from run.scene.schema import KIND_ENERGY_KEYS
+    the gauges of its tensor order; fills the kind's defaults (forms.fields.KINDS)."""
     fld, f = s["field"], s["flow"]
     kind_name = fld["kind"]
-    m = 2 if flat else 3
+    where = "the flat rectangle" if m == 2 else "a closed surface"
     ini = fld["initial"]
     if ini and all(isinstance(r, list) for r in ini):
         fld["initial"] = ini = [e for r in ini for e in r]
-    if kind_name == "none":
+    if kind_name not in KINDS:
         return
     kind = KINDS[kind_name]
-    for key, kinds in KIND_ENERGY_KEYS.items():
-        if ("energy", key) in changed and kind_name not in kinds:
+    for key in {k for other in KINDS.values() for k in other.energy_keys} - set(kind.energy_keys):
+        if ("energy", key) in changed:
+            kinds = [n for n, other in KINDS.items() if key in other.energy_keys]
             raise InputError(f"energy.{key} applies to field.kind = "
                              f"{' or '.join(repr(k) for k in kinds)}, not to "
                              f"field.kind = {show(kind_name)}")
-    fam = FAMILIES[kind.order]
+    fam = kind.family
     for key, reg in (("gauge", fam.GAUGES), ("time_derivative", fam.TIME_DERIVATIVES)):
         name = f[key]
         if name and name not in reg:
@@ -283,41 +231,34 @@ def _field_checks(s: dict, given: set, changed: set, flat: bool):
     has_director = ("field", "director") in changed or ("field", "order") in changed
     if not fld["initial"]:
         given = given - {("field", "initial")}
-    if has_director and kind_name != "qtensor":
+    if has_director and kind.default_director is None:
+        takers = " or ".join(show(n) for n, k in KINDS.items() if k.default_director)
         raise InputError(f"field.director and field.order describe a Q-tensor (field.kind = "
-                         f"\"qtensor\"), not field.kind = {show(kind_name)}")
-    if kind_name == "qtensor":
+                         f"{takers}), not field.kind = {show(kind_name)}")
+    if kind.default_director is not None:
         if has_director and ("field", "initial") in given:
             raise InputError("give either field.initial (the components of Q) or "
                              "field.director with field.order, not both")
         if ("field", "initial") not in given:
             if not fld["director"]:
-                fld["director"] = list(DIRECTOR_DEFAULTS[0 if flat else 1])
+                fld["director"] = list(kind.default_director[m])
             if not fld["order"]:
-                fld["order"] = "1"
+                fld["order"] = kind.default_order
             if len(fld["director"]) != m:
                 raise InputError(f"field.director = {show(fld['director'])}: must be a list of "
-                                 f"{m} expressions on {'the flat rectangle' if flat else 'a closed surface'}")
+                                 f"{m} expressions on {where}")
             fld["initial"] = []
             return
-    elif ("field", "initial") not in given and kind_name in FIELD_DEFAULTS:
-        fld["initial"] = list(FIELD_DEFAULTS[kind_name][0 if flat else 1])
-    n = kind.n_initial(m)
-    if len(fld["initial"]) != n:
-        word = {2: "two", 3: "three", 4: "four", 9: "nine"}
-        what = {0: "one expression (the scalar field)",
-                1: f"{word[m]} expressions (one per Cartesian component)",
-                2: f"{word[m * m]} expressions (the {m}x{m} Cartesian components, row by row, "
-                   "or a list of rows)"}[kind.order]
+    elif ("field", "initial") not in given:
+        fld["initial"] = list(kind.default_initial[m])
+    if len(fld["initial"]) != kind.n_initial(m):
         raise InputError(f"field.initial = {show(fld['initial'])}: field.kind = "
-                         f"{show(kind_name)} on {'the flat rectangle' if flat else 'a closed surface'} "
-                         f"needs {what}")
+                         f"{show(kind_name)} on {where} needs {kind.initial_description(m)}")
 
 
 def _terms_table(table: dict) -> dict:
     """[terms.NAME] tables: energy terms registered in forms.energies.TERMS (built-in or by
     an extension script) with their coefficients, e.g. [terms.NAME] coefficient = 0.2."""
-    from forms.energies import TERMS
     out = {}
     for name, coeffs in table.items():
         if name not in TERMS:
@@ -340,7 +281,6 @@ def _terms_table(table: dict) -> dict:
 
 
 def _terms_checks(s: dict, flat: bool):
-    from forms.energies import TERMS
     kind = s["field"]["kind"]
     for name in s.get("terms", {}):
         cls = TERMS[name]
@@ -383,7 +323,7 @@ def _cross_checks(s: dict):
         raise InputError(f"time.dt_max = {t['dt_max']:g} is smaller than time.dt = {t['dt']:g}")
     if s["flow"]["time_derivative"] == "":
         s["flow"]["time_derivative"] = s["flow"]["gauge"]
-    if s["surface"]["kind"] == "periodic-rectangle" and s["surface"]["symmetry"] == "y1":
+    if SURFACES[s["surface"]["kind"]].flat and s["surface"]["symmetry"] == "y1":
         for sec, key in (("surface", "displacement"), ("field", "initial"),
                          ("field", "director")):
             for e in s[sec][key]:
@@ -397,93 +337,49 @@ def _cross_checks(s: dict):
     o["times"] = sorted(set([x for x in o["times"] if x <= t["t_end"]] + [t["t_end"]]))
 
 
-def _limits(s: dict):
+def _limits(scene: Scene):
     """What the scene asks for against [limits] (before anything is allocated)."""
-    from run.problem.compose import unknowns_per_node
-    from run.surfaces import SURFACES
-    lim = s["limits"]
-    kind = SURFACES[s["surface"]["kind"]]
-    unknowns = unknowns_per_node(s) * kind.nodes(s)
-    if unknowns > lim["max_unknowns"]:
-        what = (f"surface.cells = {show(s['surface']['cells'])}"
-                if s["surface"]["kind"] == "periodic-rectangle"
-                else f"surface.refinement = {s['surface']['refinement']}")
+    lim = scene.limits
+    unknowns = scene.unknowns_per_node * scene.nodes
+    if unknowns > lim.max_unknowns:
+        what = (f"surface.cells = {show(list(scene.surface.cells))}" if scene.flat
+                else f"surface.refinement = {scene.surface.refinement}")
         raise InputError(
             f"{what} with discretization.degree = "
-            f"{s['discretization']['degree']} asks for {unknowns:.3g} unknowns "
-            f"({kind.cells(s):.3g} cells), more than limits.max_unknowns = "
-            f"{lim['max_unknowns']:.3g} (about 9 kB of memory per unknown with the direct "
+            f"{scene.discretization.degree} asks for {unknowns:.3g} unknowns "
+            f"({scene.cells:.3g} cells), more than limits.max_unknowns = "
+            f"{lim.max_unknowns:.3g} (about 9 kB of memory per unknown with the direct "
             "solver); use fewer cells, or raise limits.max_unknowns if the machine can hold it")
-    q = s["discretization"]["quadrature_degree"]
-    if q > lim["max_quadrature_degree"]:
+    q = scene.discretization.quadrature_degree
+    if q > lim.max_quadrature_degree:
         raise InputError(
             f"discretization.quadrature_degree = {q} is above limits.max_quadrature_degree = "
-            f"{lim['max_quadrature_degree']}: a rule of degree q has about (q/2+1)^2 points per "
+            f"{lim.max_quadrature_degree}: a rule of degree q has about (q/2+1)^2 points per "
             "triangle (the default 2p+2 already integrates to the discretization error); raise "
             "limits.max_quadrature_degree if you really need it")
-    n = len(s["output"]["times"])
-    if n > lim["max_snapshots"]:
+    n = len(scene.output.times)
+    if n > lim.max_snapshots:
         raise InputError(f"output.times has {n} snapshot times, more than "
-                         f"limits.max_snapshots = {lim['max_snapshots']} (each writes a .vtu "
+                         f"limits.max_snapshots = {lim.max_snapshots} (each writes a .vtu "
                          "file); use fewer, or raise limits.max_snapshots")
-    t = s["time"]
-    if not t["adaptive"] and t["growth"] == 1.0:
-        steps = t["t_end"] / t["dt"]
-        if steps > lim["max_steps"]:
+    t = scene.time
+    if not t.adaptive and t.growth == 1.0:
+        steps = t.t_end / t.dt
+        if steps > lim.max_steps:
             raise InputError(f"time.t_end / time.dt = {steps:.3g} fixed steps, more than "
-                             f"limits.max_steps = {lim['max_steps']:.3g}; use a larger "
+                             f"limits.max_steps = {lim.max_steps:.3g}; use a larger "
                              "time.dt, adaptive steps, or raise limits.max_steps")
 
 
-def read_text(path: Path, what: str = "scene") -> str:
-    """The text of a scene or sweep file: a regular file of at most MAX_SCENE_BYTES, UTF-8."""
-    try:
-        st = os.stat(path)
-    except OSError as e:
-        raise InputError(f"cannot read {what} {str(path)!r}: {e.strerror}") from None
-    if stat.S_ISDIR(st.st_mode):
-        raise InputError(f"{what} {str(path)!r} is a folder, not a TOML file")
-    if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"{what} {str(path)!r} is not a regular file (a device, pipe or "
-                         "socket); give a TOML file")
-    if st.st_size > MAX_SCENE_BYTES:
-        raise InputError(f"{what} {str(path)!r} has {st.st_size} bytes; {what} files are at "
-                         f"most {MAX_SCENE_BYTES >> 10} kB (the shipped ones have ~2 kB)")
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read(MAX_SCENE_BYTES + 1)
-    except OSError as e:
-        raise InputError(f"cannot read {what} {str(path)!r}: {e.strerror}") from None
-    if len(raw) > MAX_SCENE_BYTES:
-        raise InputError(f"{what} {str(path)!r} is larger than {MAX_SCENE_BYTES >> 10} kB")
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise InputError(f"{what} {str(path)!r} is not UTF-8 text (byte {e.start}: "
-                         f"{raw[e.start:e.start + 1]!r}); TOML files are UTF-8") from None
-
-
-def parse_toml(text: str, path, what: str = "scene") -> dict:
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"{path}: malformed TOML: {e}") from None
-    except RecursionError:
-        raise InputError(f"{path}: the TOML is nested too deeply") from None
-
-
-def load(path: str | Path, overrides=()) -> dict:
-    """A scene file with --set overrides, validated. The file must name its surface (a
-    [surface] table): an empty or unrelated TOML file is not silently run with defaults."""
-    path = Path(path)
-    data = parse_toml(read_text(path), path)
-    empty = not data
-    for a in overrides:
-        apply_override(data, a)
-    missing = [s for s in REQUIRED_SECTIONS if s not in data]
-    if missing:
-        what = "is empty" if empty else f"has no [{missing[0]}] table"
-        raise InputError(f"scene {str(path)!r} {what}: a scene must at least say which "
-                         "surface it runs on ([surface] with kind = ...; see "
-                         "run/scenes/flat_twist_1d.toml)")
-    return validate(data, base=path.resolve().parent)
+def _linear_solver(scene: Scene):
+    """solver.linear against the surface, before anything is built (run.solvers.linear: a
+    solver may refuse moving closed surfaces, and says why)."""
+    from run.solvers.linear import LINEAR
+    name = scene.solver.linear
+    solver = LINEAR.get(name)
+    if solver is not None and solver.refuses_moving_closed and scene.closed and scene.moving:
+        raise InputError(
+            f"solver.linear = \"{name}\" is for the flat periodic rectangle or a fixed "
+            f"surface (flow.motion = \"none\"), not for a moving surface.kind = "
+            f"\"{scene.surface.kind}\": {solver.refuses_moving_closed}; use solver.linear = "
+            "\"lu\"")

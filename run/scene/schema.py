@@ -10,9 +10,13 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from forms.fields import KINDS
+from forms.flow import MOTIONS
 from gauges import FAMILIES
 from run.scene.expressions import Expression, ExpressionError
+from run.solvers.linear import LINEAR
 from run.solvers.schemes import SCHEMES
+from run.surfaces import SURFACES
 
 SUPPORTED_DEGREES = (1, 2)
 MIN_CELLS = 3  # a periodic direction needs >= 3 cells for the identification to be a mesh
@@ -152,14 +156,10 @@ def _expression(v):
 
 
 #: field kinds (forms.fields.KINDS) and "none"; the gauges of every tensor order
-FIELD_KINDS = ["scalar", "vector", "tensor", "qtensor", "none"]
+FIELD_KINDS = list(KINDS) + ["none"]
 GAUGE_NAMES = list(dict.fromkeys(n for fam in FAMILIES.values() for n in fam.GAUGES))
 TIME_DERIVATIVE_NAMES = list(dict.fromkeys(n for fam in FAMILIES.values()
                                            for n in fam.TIME_DERIVATIVES))
-#: energy keys that belong to some field kinds only
-KIND_ENERGY_KEYS = {"K": ("scalar", "vector"), "omega": ("scalar", "vector"),
-                    "L": ("tensor", "qtensor"), "a": ("tensor", "qtensor"),
-                    "c": ("tensor", "qtensor")}
 
 
 def _triple_positive(v):
@@ -181,7 +181,6 @@ def _torus_radii(v):
     return None
 
 
-SURFACE_KINDS = ("periodic-rectangle", "sphere", "ellipsoid", "torus", "mesh")
 #: keys that only make sense on the flat periodic rectangle, or only on a closed surface
 FLAT_ONLY = {("surface", "size"), ("surface", "cells"), ("surface", "symmetry")}
 CURVED_ONLY = {("surface", "radius"), ("surface", "axes"), ("surface", "radii"),
@@ -189,17 +188,10 @@ CURVED_ONLY = {("surface", "radius"), ("surface", "axes"), ("surface", "radii"),
                ("energy", "kappa"), ("energy", "H0"), ("energy", "sigma"),
                ("constraints", "area"), ("constraints", "volume"),
                ("constraints", "stiffness"), ("output", "min_angle")}
-KIND_KEYS = {"sphere": "radius", "ellipsoid": "axes", "torus": "radii", "mesh": "file"}
-#: defaults that differ on closed surfaces (3 Cartesian components)
-CURVED_DEFAULTS = {("surface", "displacement"): ["0", "0", "0"],
-                   ("field", "initial"): ["-y", "x", "0"]}
-#: defaults of one surface kind: a mesh file is used as it is (its refinements are flat
-#: subdivisions, no smoother than the file)
-KIND_DEFAULTS = {"mesh": {("surface", "refinement"): 0}}
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "surface": {
-        "kind": Key(str, "periodic-rectangle", "reference surface", _one_of(SURFACE_KINDS)),
+        "kind": Key(str, "periodic-rectangle", "reference surface", _one_of(list(SURFACES))),
         "size": Key(list, [1.0, 1.0], "[Lx, Ly]", _pair(NUM, _size_check)),
         "cells": Key(list, [25, 100], "[nx, ny] cells (nx only draws pictures in 1D)",
                      _pair(int, _cells_check)),
@@ -223,7 +215,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "kind": Key(str, "vector", "the field: scalar, vector (tangential), tensor (tangential "
                     "2-tensor), qtensor (symmetric trace-free tangential 2-tensor), or none "
                     "(geometric flows)", _one_of(FIELD_KINDS)),
-        "initial": Key(list, ["1", "0"], "initial field (expressions of the reference "
+        "initial": Key(list, list(KINDS["vector"].default_initial[2]), "initial field (expressions of the reference "
                        "coordinates, one per Cartesian component: 1 for a scalar, 2/3 for a "
                        "vector, a 2x2/3x3 matrix (list of rows) or its 4/9 entries row by row "
                        "for 2-tensors; projected onto the tangent space (and for qtensor onto "
@@ -261,7 +253,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "mobility": Key(NUM, 1.0, "lambda", _positive),
         "motion": Key(str, "full", "surface motion: full (the paper's flow), normal (V along "
                       "the normal only, Nitschke-Reuther-Voigt 2020), none (fixed surface)",
-                      _one_of(["full", "normal", "none"])),
+                      _one_of(list(MOTIONS))),
         "check_well_posed": Key(bool, True, "stop an inconsistent pair whose linearized flow is "
                                 "ill-posed at the current state (see run/stability.py)"),
     },
@@ -310,7 +302,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                       "fieldsplit-amg for a P1 field on the fixed flat rectangle from 3e5 "
                       "unknowns (divided by the number of ranks), else lu-blr in 2D from 1e5 "
                       "unknowns, else lu",
-                      _one_of(["auto", "lu", "lu-blr", "fieldsplit-amg"])),
+                      _one_of(["auto"] + list(LINEAR))),
         "preconditioner": Key(str, "auto", "what the reused preconditioner is built from: "
                               "\"exact\" (the Jacobian) or \"geometry-frozen\" (the Jacobian with "
                               "the field energy's dependence on the surface frozen: far smaller "

@@ -51,6 +51,9 @@ class LinearSolver:
     options: Callable       # problem -> dict of PETSc options (under the prefix)
     reuse: int | None       # Newton iterations between preconditioner builds (None: keep)
     configure: Callable = None   # (stepper, pc) -> None, after the options are read
+    #: why the solver is refused on a moving closed surface (None: it is not); the scene's
+    #: checks say so before anything is built
+    refuses_moving_closed: str | None = None
 
 
 def _lu(problem) -> dict:
@@ -145,7 +148,11 @@ LINEAR.register(LinearSolver(
 LINEAR.register(LinearSolver(
     "fieldsplit-amg", "GMRES + Schur fieldsplit (algebraic | differential blocks), "
     "AMG on the Schur complement: O(N) per iteration; fixed surfaces (flat: scales), or small steps",
-    _fieldsplit, 1, _configure_fieldsplit))
+    _fieldsplit, 1, _configure_fieldsplit,
+    # the algebraic block of a moving closed surface also holds the normal and curvature
+    # unknowns, whose rows are not mass matrices: Jacobi/selfp do not approximate it
+    refuses_moving_closed="its Schur approximation does not hold for the curvature blocks of a "
+    "moving closed surface"))
 
 
 def fixed_field_only(problem) -> bool:
@@ -184,25 +191,6 @@ def fieldsplit_wins(problem) -> bool:
             and problem.describe()["dofs"] * problem.comm.size >= AUTO_MIN_UNKNOWNS)
 
 
-def linear_solver(scene) -> str:
-    """solver.linear as the scene gives it, checked against the surface before anything is
-    built. "fieldsplit-amg" on a moving closed surface is refused: the algebraic block then
-    also holds the normal and curvature unknowns, whose rows are not mass matrices, and
-    Jacobi/selfp do not approximate it (the FO-Helfrich sphere failed every Newton solve
-    down to dt = 1e-11). On a fixed surface (flow.motion = "none") there are none."""
-    from run.process.errors import InputError
-    name = scene["solver"]["linear"]
-    kind = scene["surface"]["kind"]
-    if (name == "fieldsplit-amg" and kind != "periodic-rectangle"
-            and scene["flow"]["motion"] != "none"):
-        raise InputError(
-            f"solver.linear = \"fieldsplit-amg\" is for the flat periodic rectangle or a fixed "
-            f"surface (flow.motion = \"none\"), not for a moving surface.kind = \"{kind}\": its "
-            "Schur approximation does not hold for the curvature blocks of a moving closed "
-            "surface; use solver.linear = \"lu\"")
-    return name
-
-
 def resolve(scene, problem) -> str:
     """The linear solver a run uses: "auto" is "fieldsplit-amg" for a P1 field on the fixed
     flat rectangle from AUTO_MIN_UNKNOWNS / ranks unknowns (fieldsplit_wins), "lu-blr" for
@@ -210,7 +198,7 @@ def resolve(scene, problem) -> str:
     1.16x faster per step than "lu", 4.66 against 5.40 s, and 21 % less memory), and "lu"
     otherwise (with surface motion the fieldsplit loses at the large steps of adaptive runs,
     and in 1D the banded LU costs O(N) already)."""
-    name = linear_solver(scene)
+    name = scene.solver.linear
     if name != "auto":
         return name
     if fieldsplit_wins(problem):
