@@ -99,15 +99,23 @@ def state(symmetry, degree):
     else:
         S = surfaces.periodic_rectangle(MPI.COMM_WORLD, (1.0, 1.2),
                                         (4, 10) if symmetry == "y1" else (5, 6), symmetry)
+    # the fields are functions of p / L, periodic on the periodic rectangle (L = its size):
+    # a field that is not would give a seam node the value of whichever cell comes last, so
+    # that the state, not just its round-off, would depend on the partition
+    L = np.array([1.0, 1.2]) if symmetry in ("none", "y1") else np.ones(2)
     V = compat.function_space(S.mesh, compat.element(S.mesh, "Lagrange", degree, shape=(2,)))
     R = compat.function_space(S.mesh, compat.element(S.mesh, "DG", 0))
     u, q, W = fem.Function(V), fem.Function(V), fem.Function(V)
     k = 0.0 if symmetry in ("y1", "interval") else 1.0
-    S.interpolate(u, lambda p: smooth(p, [0.08, 0.03 * k, 0.05, 0.02 * k]))
-    S.interpolate(q, lambda p: (1 - 0.2 * np.sin(np.pi * p[:, 1]) ** 2)[:, None] * np.column_stack(
-        [np.cos(0.7 * np.sin(2 * np.pi * p[:, 1])),
-         np.sin(0.7 * np.sin(2 * np.pi * p[:, 1])) + 0.1 * k * np.sin(2 * np.pi * p[:, 0])]))
-    S.interpolate(W, lambda p: smooth(p, [1.0, 0.5 * k, -0.7, 0.4]))
+
+    def q0(p):
+        return (1 - 0.2 * np.sin(np.pi * p[:, 1]) ** 2)[:, None] * np.column_stack(
+            [np.cos(0.7 * np.sin(2 * np.pi * p[:, 1])),
+             np.sin(0.7 * np.sin(2 * np.pi * p[:, 1])) + 0.1 * k * np.sin(2 * np.pi * p[:, 0])])
+    for f, fn in ((u, lambda p: smooth(p, [0.08, 0.03 * k, 0.05, 0.02 * k])), (q, q0),
+                  (W, lambda p: smooth(p, [1.0, 0.5 * k, -0.7, 0.4]))):
+        mismatch = S.interpolate(f, lambda p, fn=fn: fn(p / L))
+        assert not mismatch or mismatch < 1e-9, f"the fixture is not periodic ({mismatch:.3g})"
     eps, one = fem.Function(R), fem.Function(R)
     one.x.array[:] = 1.0
     return S, u, q, W, eps, one
