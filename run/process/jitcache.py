@@ -11,7 +11,10 @@ gaugeflow therefore compiles into its own cache directory (``$GAUGEFLOW_JIT_CACH
 while holding an exclusive ``flock`` on ``<cache>/.lock``. The kernel releases that lock when
 the holder exits in any way, SIGKILL included. Whoever holds the lock is the only process
 compiling into the cache, so an entry without its ready file is stale by construction: it is
-removed (``<module>.*``) before compiling. Under MPI, rank 0 of the form's communicator takes
+removed (``<module>.*``) before compiling. So is an entry whose ``.c`` is gone while its other
+files are there (``.c.cached`` and the library, or FFCx's ``.c.failed``): FFCx would take it
+for a cache miss, compile again and fail on the existing ready file (FileExistsError) in every
+later process. Under MPI, rank 0 of the form's communicator takes
 the lock and compiles (dolfinx compiles on rank 0 first and the other ranks then load from the
 cache), so two concurrent jobs never compile into the same cache at once.
 """
@@ -47,18 +50,19 @@ def jit_options() -> dict:
 
 
 def stale_entries(directory: Path) -> list[Path]:
-    """Files of modules whose compilation never finished (``X.c`` without ``X.c.cached``).
-    One directory listing (a cache holds thousands of files: globbing it per compiled form
-    cost 0.46 s of a 1.5 s run with 9000 files)."""
+    """Files of modules that are not complete: ``X.c`` without ``X.c.cached`` (the
+    compilation never finished) or ``X.c.cached`` without ``X.c`` (FFCx needs both to take
+    the module from the cache). One directory listing (a cache holds thousands of files)."""
     try:
         names = {e.name for e in os.scandir(directory) if e.is_file()}
     except OSError:
         return []
-    stale = {n[:-2] for n in names if n.endswith(".c") and n + ".cached" not in names}
+    stale = {n[:-2] for n in names if n.endswith(".c") and n[:-2] + READY not in names}
+    stale |= {n[:-len(READY)] for n in names
+              if n.endswith(READY) and n[:-len(READY)] + ".c" not in names}
     if not stale:
         return []
-    return [directory / n for n in sorted(names)
-            if any(n.startswith(m + ".") for m in stale)]
+    return [directory / n for n in sorted(names) if n.partition(".")[0] in stale]
 
 
 @contextlib.contextmanager
