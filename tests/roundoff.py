@@ -33,14 +33,11 @@ from run.process import compat
 
 EPS = np.finfo(float).eps
 
-# C is measured: the worst |a - b| / (eps * scale) over the asserts of
-# tests/test_closed_forms.py and tests/test_geometry.py on this machine, serially and on 2 MPI
-# ranks, is 3.5 (the area sums: many positive terms, no larger intermediate ones); it is
-# <= 0.6 for the rest, including the closed-form fixture on 2 ranks, where a cell is folded
-# and metric_condition reaches ~350 (each test's comment gives its numbers). C = 64 is 18x
-# above the worst and ~100x above the others, for other summation orders, partitions,
-# compilers and CPUs; a real error (a wrong factor or sign in a closed form, even a 1e-6
-# relative one) is still orders of magnitude above the bound.
+# C: the worst |a - b| / (eps * scale) of the asserts that use it is a few units (the area
+# sums: many positive terms, no larger intermediate ones), below 1 for the rest, serially and
+# on 2 ranks; C = 64 leaves room for other summation orders, partitions, compilers and CPUs,
+# and a real error (a wrong factor or sign in a closed form, even a 1e-6 relative one) is
+# still orders of magnitude above the bound.
 C = 64.0
 
 

@@ -9,10 +9,7 @@ closed forms on a flat (but deformed) surface.
 Both sides are algebraically equal; they differ by round-off only, bounded by C eps times the
 integrals of |both integrands| and of the sizes of the products the kernels sum
 (tests/roundoff.py). grad_S q, G[W] and their X-derivatives go through g^{-1}, whose relative
-round-off is metric_condition(geo) eps; on 2 MPI ranks the state() fixture has a folded cell
-(its fields are not periodic on the 1.0 x 1.2 rectangle: which value a seam dof gets depends on
-the cell order), metric_condition reaches ~350 and the FO kernels differ by 4e-12 relative;
-measured against this scale all cases stay below 0.4 eps (serially and on 2 ranks).
+round-off is metric_condition(geo) eps.
 """
 from __future__ import annotations
 
@@ -56,9 +53,7 @@ def test_partial_variation_in_X_closed_forms(symmetry, degree):
     assert abs(fo) > 1e-3 and abs(dw) > 1e-5
     # Margin: C eps (int |both integrands| + int (sizes of the kernels' products) dA), the
     # products being K |grad_S q|^2 |G| resp. omega/4 (|q|^2 + 1)^2 |G| (u_R is computed from
-    # |q|^2 and 1), times metric_condition. Observed |a - b| / (eps * scale) serially / on
-    # 2 ranks: FO <= 0.25 / 0.37 (none-2 on 2 ranks: |a - b| = 4e-10 on a value of 97, scale
-    # 4.9e6), DW <= 0.004 / 0.002.
+    # |q|^2 and 1), times metric_condition.
     fo_bound = roundoff_bound(fo_form, fo_closed_density,
                               K * ufl.inner(Dq, Dq) * frob(G) * kappa, measure=geo.dA)
     dw_bound = roundoff_bound(dw_form, dw_closed_density,
@@ -78,8 +73,7 @@ def test_variation_in_q_is_the_weak_molecular_field(symmetry, degree):
     variation = ufl.derivative(E, q, W)
     a, b = scalar(variation), scalar(weak * geo.dA)
     # Margin: C eps (int |both integrands| + int (K |grad_S q| |grad_S W| metric_condition
-    # + omega (|q|^2 + 1) |q| |W|) dA), the sizes of the products summed. Observed
-    # |a - b| / (eps * scale): <= 0.16 serially, <= 0.12 on 2 ranks.
+    # + omega (|q|^2 + 1) |q| |W|) dA), the sizes of the products summed.
     bound = roundoff_bound(variation, weak, K * frob(Dq) * frob(DW) * metric_condition(geo)
                            + OMEGA * (ufl.inner(q, q) + 1) * frob(q) * frob(W), measure=geo.dA)
     assert abs(a - b) <= bound, (a, b, bound)

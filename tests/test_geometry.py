@@ -40,8 +40,7 @@ def make(symmetry, cells, degree, u_fn=None):
     u = fem.Function(V)
     if u_fn is not None:
         # fn periodic: neighbouring cells give a shared dof the same value up to round-off,
-        # C eps value_scale (observed <= 0.53 eps value_scale, serially and on 2 ranks; a
-        # non-periodic fn gives ~1e-2).
+        # C eps value_scale (a non-periodic fn gives ~1e-2).
         mismatch = S.interpolate(u, u_fn)
         assert mismatch <= C * EPS * value_scale(u_fn, S.flat_points(V).reshape(-1, 2)), mismatch
     geo = SurfaceGeometry(S.mesh, S.chart, u, 2 * degree + 4)
@@ -73,7 +72,6 @@ def test_area_exact_and_invariant_under_periodic_displacement(symmetry, cells, d
     # Margin: C eps int (1 + metric_condition) dA -- the integrand and the products that
     # cancel in det g (sqrt(det g) = |det X_xi|) and in det X_xi / det Y_xi (relative size
     # <= metric_condition), and the cancellation of div u + det grad u between cells.
-    # Observed |area - Lx Ly| / (eps * scale) <= 3.5 serially, <= 1.9 on 2 ranks.
     fn = shear_wave if symmetry == "y1" else wave_2d
     for u_fn in (None, fn):
         S, V, u, geo = make(symmetry, cells, degree, u_fn)
@@ -128,8 +126,8 @@ def test_orientation_detects_folding_that_det_g_cannot():
     e_or = compat.expression(geo.orientation, pts)
     e_dg = compat.expression(geo.det_g / ufl.det(geo.Y_xi.T * geo.Y_xi), pts)
     # det g = det(X_xi)^2 pointwise, up to C eps times the products that cancel in det g and
-    # det(X_xi)^2, relative to det(Y_xi^T Y_xi) (observed <= 0.54 eps s, serially and on 2
-    # ranks; near the fold, d and o^2 are far smaller than these products).
+    # det(X_xi)^2, relative to det(Y_xi^T Y_xi) (near the fold, d and o^2 are far smaller
+    # than these products).
     gY = ufl.det(geo.Y_xi.T * geo.Y_xi)
     e_s = compat.expression((det_terms(geo.g) + det_terms(geo.X_xi) ** 2) / gY, pts)
     cells = np.arange(compat.num_cells_local(S.mesh), dtype=np.int32)
@@ -158,9 +156,7 @@ def test_G_of_rigid_rotation_is_skew_and_of_dilation_is_pure_strain(symmetry, ce
 
     # Margins: a residual R of G = W_xi g^{-1} X_xi^T that vanishes up to round-off has
     # |R| <= C eps |G| metric_condition pointwise, so int |R|^2 dA <= (C eps)^2 int (|G|
-    # metric_condition)^2 dA (observed sqrt(int |R|^2 / scale) / eps <= 0.42, serially and
-    # on 2 ranks); |skew Gr|^2 = 2 up to C eps int |Gr|^2 metric_condition dA (observed
-    # <= 0.6 eps scale).
+    # metric_condition)^2 dA; |skew Gr|^2 = 2 up to C eps int |Gr|^2 metric_condition dA.
     Gr, Gd = G_of(Om * geo.X_xi), G_of(geo.X_xi)
     kappa = metric_condition(geo)
     r_bound = roundoff_bound_sq(frob(Gr) * kappa, measure=geo.dA)
@@ -176,8 +172,7 @@ def test_G_of_rigid_rotation_is_skew_and_of_dilation_is_pure_strain(symmetry, ce
 def test_grad_S_of_the_parameterization_is_the_projection():
     # grad_S X = X_xi g^{-1} X_xi^T = P: the surface gradient of the position is the identity
     # on the tangent space (here the whole plane). Tests grad_S against geo.X_xi.
-    # Margin as for G above: (C eps)^2 int (|X_xi g^{-1} X_xi^T| metric_condition)^2 dA
-    # (observed sqrt(int |D|^2 / scale) / eps <= 0.42, serially and on 2 ranks).
+    # Margin as for G above: (C eps)^2 int (|X_xi g^{-1} X_xi^T| metric_condition)^2 dA.
     S, V, u, geo = make("none", (5, 6), 2, wave_2d)
     P = geo.X_xi * geo.g_inv * geo.X_xi.T
     D = P - ufl.Identity(2)
