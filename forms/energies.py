@@ -266,11 +266,11 @@ class Helfrich(EnergyTerm):
         return -self.kappa * self.H0 * divn + 0.5 * self.kappa * self.H0 * self.H0
 
     def density(self, geo, q):
-        Hv = geo.aux["H"]
+        Hv = geo.mean_curvature
         return 0.5 * self.kappa * ufl.inner(Hv, Hv) + self._H0_terms(geo)
 
     def lagrangian(self, geo, q):
-        Hv = geo.aux["H"]
+        Hv = geo.mean_curvature
         # grad_S X : grad_S H_v = tr(g^{-1} X_xi^T d_xi H_v)
         return (-0.5 * self.kappa * ufl.inner(Hv, Hv)
                 - self.kappa * ufl.tr(geo.g_inv * geo.X_xi.T * geo.d_xi(Hv))

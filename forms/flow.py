@@ -97,7 +97,7 @@ class FlowModel:
         return out
 
 
-@dataclass
+@dataclass(frozen=True)
 class FlowForms:
     """UFL pieces of the flow; all integrals are over the current surface."""
 
@@ -107,18 +107,12 @@ class FlowForms:
     energy: ufl.Form                # E[X, q]
     energy_terms: dict              # name -> form
     active: list                    # human-readable list of the terms in F
-    lagrangian: ufl.Form = None     # L (= energy where nothing is eliminated)
-    parts: dict = None              # block name -> UFL vector of y
-    rates: dict = None              # block name -> UFL vector of ydot
-    model: FlowModel = None
-
-
-def split_state(y, blocks: Blocks, kind=None, m=None):
-    """(u, q, mu) of a state; with a kind, q and mu as fields of the kind."""
-    b = blocks.split(y)
-    if kind is None:
-        return b["u"], b["q"], b["mu"]
-    return b["u"], kind.value(b["q"], m), kind.value(b["mu"], m)
+    lagrangian: ufl.Form            # L (= energy where nothing is eliminated)
+    parts: dict                     # block name -> UFL vector of y
+    rates: dict                     # block name -> UFL vector of ydot
+    model: FlowModel
+    by_block: dict                  # block name -> the part of F tested in that block
+    by_block_pc: dict | None = None  # the geometry-frozen rows (preconditioner_rows)
 
 
 def metric(model: FlowModel, geo, V, W):
@@ -128,13 +122,6 @@ def metric(model: FlowModel, geo, V, W):
     if model.motion == "normal":
         M = M + model.normal_penalty * ufl.inner(geo.P * V, geo.P * W)
     return M
-
-
-def normal_rate(geo, parts, rates):
-    """d/dt n_h (None on a fixed surface)."""
-    if "nh" not in rates:
-        return None
-    return rates["nh"]
 
 
 def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
@@ -148,9 +135,8 @@ def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
     q = kind.value(parts["q"], m) if "q" in parts else None
     nh = parts.get("nh", model.fixed_normal)
     geo = SurfaceGeometry(mesh, chart, u, quadrature_degree,
-                          normal_field=nh if chart.m - chart.surface_dim > 0 else None)
-    geo.aux = {"H": parts.get("H")}
-    geo.field_kind = kind
+                          normal_field=nh if chart.m - chart.surface_dim > 0 else None,
+                          field_kind=kind, mean_curvature=parts.get("H"))
     dA = geo.dA
     lam = mobility
     energy = model.energy
@@ -202,7 +188,7 @@ def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
             if conv is not None:
                 Dq = Dq - conv
                 active.append(f"-Phi[V] q of the {model.time_derivative.label}")
-        ndot = normal_rate(geo, parts, rates)
+        ndot = rates.get("nh")       # d/dt n_h (None on a fixed surface)
         corr = None if ndot is None else kind.tangency_correction(q, geo.n_field, ndot)
         if corr is not None:
             Dq = Dq + corr
@@ -224,17 +210,16 @@ def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
             continue
         F += add(n, partial(L, y, blocks, **{n: tests[n]}))
         active.append(f"algebraic: dL/d{n} = 0 ({desc})")
-    out = FlowForms(geo=geo, blocks=blocks, F=F, energy=E,
-                    energy_terms=energy.term_forms(geo, q), active=active, lagrangian=L,
-                    parts=parts, rates=rates, model=model)
-    out.by_block = by_block
-    out.by_block_pc = None
+    pc_rows = None
     if model.preconditioner == "geometry-frozen" and u is not None and q is not None:
-        out.by_block_pc = preconditioner_rows(mesh, chart, model, blocks, y, y_frozen, rates,
-                                              tests, by_block, geo, q, lam, quadrature_degree)
+        pc_rows = preconditioner_rows(mesh, chart, model, blocks, y, y_frozen, rates, tests,
+                                      by_block, geo, q, lam, quadrature_degree)
         active.append("preconditioner: the Jacobian with the field energy's dependence on the "
                       "geometry frozen (solver.preconditioner = geometry-frozen)")
-    return out
+    return FlowForms(geo=geo, blocks=blocks, F=F, energy=E,
+                     energy_terms=energy.term_forms(geo, q), active=active, lagrangian=L,
+                     parts=parts, rates=rates, model=model, by_block=by_block,
+                     by_block_pc=pc_rows)
 
 
 def preconditioner_rows(mesh, chart, model, blocks, y, y_frozen, rates, tests, by_block, geo,
@@ -259,9 +244,8 @@ def preconditioner_rows(mesh, chart, model, blocks, y, y_frozen, rates, tests, b
     parts_f = blocks.split(y_frozen)
     nh_f = parts_f.get("nh", model.fixed_normal)
     geo_f = SurfaceGeometry(mesh, chart, parts_f["u"], quadrature_degree,
-                            normal_field=nh_f if chart.m - chart.surface_dim > 0 else None)
-    geo_f.aux = {"H": parts_f.get("H")}
-    geo_f.field_kind = model.kind
+                            normal_field=nh_f if chart.m - chart.surface_dim > 0 else None,
+                            field_kind=model.kind, mean_curvature=parts_f.get("H"))
     L_field_f = sum(t.lagrangian(geo_f, q) for t in field_terms) * geo_f.dA
     parts = blocks.split(y)
     L_rest = None
@@ -335,3 +319,11 @@ def energy_rate_terms(flow: FlowForms, V, ndot=None):
         if corr is not None:
             out["tangency"] = -ufl.inner(corr, mu) * geo.dA
     return out
+
+
+def wave_data(flow: FlowForms):
+    r"""(q, g^{-1} X_xi^T) at the state: the field as a Cartesian vector or matrix and the
+    current gradients of the parameters, whose rows are the wave directions of the principal
+    symbol (run.driver.stability, flat scenes)."""
+    kind, m = flow.model.kind, flow.model.m
+    return kind.value(flow.parts["q"], m), flow.geo.g_inv * flow.geo.X_xi.T

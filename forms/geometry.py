@@ -91,13 +91,19 @@ class SurfaceGeometry:
     Cartesian field components held fixed).
     """
 
-    def __init__(self, mesh, chart: Chart, u, quadrature_degree: int, normal_field=None):
+    def __init__(self, mesh, chart: Chart, u, quadrature_degree: int, normal_field=None,
+                 field_kind=None, mean_curvature=None):
         """``u`` is the displacement (None: a fixed surface, X = Y). ``normal_field`` is a
         continuous approximation n_h of the normal (a Function or block of the state): the
         tangent space of the *fields* is then its orthogonal complement, P_h = I - n^ n^
         with n^ = n_h/|n_h|, so that they can be differentiated across cells (the cell
-        normal jumps between cells; forms.normals)."""
+        normal jumps between cells; forms.auxiliary). ``field_kind`` is the forms.fields kind
+        the energies read the field as (forms.fields.of; None: vector), ``mean_curvature``
+        the mixed mean-curvature vector H_v of the state (forms.auxiliary; Helfrich reads
+        it)."""
         self.mesh = mesh
+        self.field_kind = field_kind
+        self.mean_curvature = mean_curvature
         self.chart = chart
         self.u = u
         self.m = chart.m

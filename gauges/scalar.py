@@ -43,3 +43,8 @@ def convective_term(time_derivative, geo, q, V):
 
 def rate_mismatch(gauge, time_derivative, geo, q, V):
     return None
+
+
+#: a scalar has no convected gauges (run.verify.gauge_identity)
+PROXIES: dict = {}
+JAUMANN_AVERAGE = None

@@ -139,3 +139,17 @@ def rate_mismatch(gauge: TensorTransport, time_derivative: TensorTransport, geo,
     if b is None:
         return a
     return a - b
+
+
+#: The convected gauges as transports with fixed proxy components (for the gauge identity,
+#: eq:deformation_transport_tensor; run.verify.gauge_identity): for a deformation gradient X
+#: (and its inverse Xi), (the components of q, q from given components). Jaumann is the
+#: average of the fully upper and fully lower transports
+#: (eq:jaumann_deformation_derivativ_relation_to_convected_tensor).
+PROXIES = {
+    "upper-upper": (lambda X, Xi, q: Xi * q * Xi.T, lambda X, Xi, C: X * C * X.T),  # q^{ij}
+    "lower-lower": (lambda X, Xi, q: X.T * q * X, lambda X, Xi, C: Xi.T * C * Xi),  # q_{ij}
+    "upper-lower": (lambda X, Xi, q: Xi * q * X, lambda X, Xi, C: X * C * Xi),      # q^i_j
+    "lower-upper": (lambda X, Xi, q: X.T * q * Xi.T, lambda X, Xi, C: Xi.T * C * X.T),  # q_i^j
+}
+JAUMANN_AVERAGE = ("upper-upper", "lower-lower")

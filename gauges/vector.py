@@ -89,3 +89,14 @@ def rate_mismatch(gauge: VectorTransport, time_derivative: VectorTransport, geo,
     r"""(Phi - Psi)[X, V] q (eq:dissipation), None for consistent pairs."""
     M = rate_mismatch_operator(gauge, time_derivative, geo, V)
     return None if M is None else M * q
+
+
+#: The convected gauges as transports with fixed proxy components (for the gauge identity,
+#: eq:deformation_transport_vector; run.verify.gauge_identity): for a deformation gradient X
+#: (and its inverse Xi), (the components of q, q from given components). Jaumann is the
+#: average of the upper and lower transports (eth_J = (eth^# + eth^b)/2).
+PROXIES = {
+    "upper": (lambda X, Xi, q: Xi * q, lambda X, Xi, c: X * c),        # q^i fixed
+    "lower": (lambda X, Xi, q: X.T * q, lambda X, Xi, c: Xi.T * c),    # q_i fixed
+}
+JAUMANN_AVERAGE = ("upper", "lower")

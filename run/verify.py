@@ -42,11 +42,10 @@ class _Square:
     periodic mesh FFCx cannot tabulate the mesh-Jacobian derivatives they produce)."""
 
     def __init__(self, comm):
-        import ufl
         from dolfinx import mesh as dmesh
         from forms.geometry import Chart
         self.mesh = dmesh.create_unit_square(comm, 6, 6)
-        self.chart = Chart(J=ufl.Jacobian(self.mesh), m=2)
+        self.chart = Chart.of_mesh(self.mesh, 2)
 
     def interpolate(self, f, fn):
         from run.process import compat
@@ -114,31 +113,21 @@ def _assemble(form, comm):
     return comm.allreduce(fem.assemble_scalar(compat.compile_form(form)))
 
 
-def _geometry(surface, f, kind, quadrature_degree=4):
-    from forms.fields import KINDS
-    from forms.geometry import SurfaceGeometry
-    geo = SurfaceGeometry(surface.mesh, surface.chart, f["u"], quadrature_degree,
-                          normal_field=f.get("nh"))
-    geo.aux = {"H": f.get("H")}
-    geo.field_kind = KINDS[kind]
-    return geo
-
-
 def taylor_remainders(term, block: str = "q", field_kind: str = "vector",
                       surface: str = "sphere", degree: int = 1, h0: float = 2e-3,
                       levels: int = 4, comm=None):
     """(dE[d], first-order remainders |E(f+hd) - E(f)|, second-order remainders
     |E(f+hd) - E(f) - h dE[d]|) of an energy term (an EnergyTerm or Energy) in one block."""
-    import ufl
     from mpi4py import MPI
     from forms.fields import KINDS
+    from forms.verification import derivative_forms, state_geometry
     comm = comm or MPI.COMM_WORLD
     S = _surface(surface, comm)
     f, d = generic_state(S, field_kind, degree)
-    geo = _geometry(S, f, field_kind)
-    q = KINDS[field_kind].value(f["q"], S.chart.m)
-    E = term.form(geo, q)
-    dE = _assemble(ufl.derivative(E, f[block], d[block]), comm)
+    kind = KINDS[field_kind]
+    E, dE_form = derivative_forms(term, state_geometry(S, f, kind), kind.value(f["q"], S.chart.m),
+                                  f[block], d[block])
+    dE = _assemble(dE_form, comm)
     E0 = _assemble(E, comm)
     base = f[block].x.array.copy()
     first, second = [], []
@@ -168,74 +157,26 @@ def taylor_rate(term, block="q", field_kind="vector", surface="sphere", **kw) ->
 
 
 # -- the gauge identities ---------------------------------------------------------------------
-def _proxy_transport(u, q0, gauge: str, order: int):
-    """(proxy components of q0 at the state u, the field made from given proxy components at
-    the state u). Codimension 0: the tangent basis d_i X = F e_i with the deformation
-    gradient F = I + grad u (a reference frame change that leaves every proxy identity
-    unchanged, and keeps mesh-Jacobian derivatives out of the forms)."""
-    import ufl
-    m = u.ufl_shape[0]
-    X = ufl.Identity(m) + ufl.grad(u)      # planar mesh: grad u is (m, m)
-    Xinv = ufl.inv(X)
-    if order == 1:
-        c = {"upper": Xinv * q0, "lower": X.T * q0}[gauge]     # q^i and q_i at the state
-        return c, {"upper": lambda c: X * c, "lower": lambda c: Xinv.T * c}[gauge]
-    comp = {"upper-upper": (Xinv, Xinv.T), "lower-lower": (X.T, X),
-            "upper-lower": (Xinv, X), "lower-upper": (X.T, Xinv.T)}[gauge]
-    back = {"upper-upper": (X, X.T), "lower-lower": (Xinv.T, Xinv),
-            "upper-lower": (X, Xinv), "lower-upper": (Xinv.T, X.T)}[gauge]
-    C = comp[0] * q0 * comp[1]
-    return C, (lambda C: back[0] * C * back[1])
-
-
 def gauge_identity(energy, field_kind: str, gauge: str, comm=None, degree: int = 2) -> float:
     r"""Relative difference between d/de E[X + eW, q[X + eW]] (q carried with fixed proxy
     components of the gauge: upper q^{ij}/q^i, lower q_{ij}/q_i, mixed q^i_j, q_i^j; Jaumann
     the average of the two fully upper/lower (tensor) or upper/lower (vector) transports;
     material: fixed Cartesian components) and dE/dX|_partial[W] + dE/dq[Psi[W] q] with the
-    registry's Psi, on the flat periodic square (codimension 0, where every proxy is
-    invertible): round-off for a correct registry entry, for any energy."""
-    import ufl
+    registry's Psi (forms.verification.gauge_identity_forms), on the flat periodic square
+    (codimension 0, where every proxy is invertible): round-off for a correct registry
+    entry, for any energy."""
     from mpi4py import MPI
     from dolfinx import fem
     from petsc4py import PETSc
     from forms.fields import KINDS
-    from forms.geometry import SurfaceGeometry
+    from forms.verification import gauge_identity_forms
     comm = comm or MPI.COMM_WORLD
-    kind = KINDS[field_kind]
     S = _surface("square", comm)
     f, d = generic_state(S, field_kind, degree)
-    m = S.chart.m
-    eps = ufl.variable(fem.Constant(S.mesh, PETSc.ScalarType(0.0)))
-    W = d["u"]
-    qdeg = 2 * degree + 4
-
-    def geo_at(u):
-        g = SurfaceGeometry(S.mesh, S.chart, u, qdeg)
-        g.field_kind = kind
-        return g
-    q0 = kind.value(f["q"], m)
-    geo0 = geo_at(f["u"])
-    geo_e = geo_at(f["u"] + eps * W)
-
-    def transported(name):
-        if name == "material":
-            return q0
-        if name == "jaumann":
-            pair = ("upper", "lower") if kind.order == 1 else ("upper-upper", "lower-lower")
-            return 0.5 * (transported(pair[0]) + transported(pair[1]))
-        c, _ = _proxy_transport(f["u"], q0, name, kind.order)
-        _, back = _proxy_transport(f["u"] + eps * W, q0, name, kind.order)
-        return back(c)
-    lhs = ufl.diff(energy.density(geo_e, transported(gauge)) * geo_e.area_density, eps)
-    fam = kind.family
-    Psi_q = fam.GAUGES[gauge].apply(geo0.G(W), q0)
-    partial_X = ufl.diff(energy.density(geo_e, q0) * geo_e.area_density, eps)
-    rhs = partial_X
-    if Psi_q is not None:
-        rhs = rhs + ufl.diff(energy.density(geo0, q0 + eps * Psi_q) * geo0.area_density, eps)
-    L = _assemble(lhs * geo0.dx, comm)
-    R = _assemble(rhs * geo0.dx, comm)
+    eps = fem.Constant(S.mesh, PETSc.ScalarType(0.0))
+    lhs, rhs = gauge_identity_forms(energy, KINDS[field_kind], gauge, S.mesh, S.chart, f["u"],
+                                    f["q"], d["u"], eps, 2 * degree + 4)
+    L, R = _assemble(lhs, comm), _assemble(rhs, comm)
     return abs(L - R) / max(abs(L), abs(R), 1e-300)
 
 
@@ -264,7 +205,8 @@ def short_run(scene, overrides=(), steps: int = 5, comm=None, out=None) -> dict:
         if kind is None:
             raise
         status = kind
-    law = run.energy_law_check()
+    law = run.log.energy_law() if run.log else {"worst_rate_mismatch": 0.0,
+                                                "energy_balance_error": 0.0}
     return {"rows": list(run.log.rows) if run.log else [], "law": law, "status": status,
             "problem": run.problem, "out": out}
 
@@ -288,16 +230,16 @@ def residual_jacobian_remainders(problem, hs, shift: float = 7.0, seed: int | No
     d.x.array[:] = rng.standard_normal(d.x.array.size)
     d.x.scatter_forward()
     p.shift.value = shift
-    F = fem_petsc.create_vector(p._F)
+    F = fem_petsc.create_vector(p.F)
 
     def residual():
         with F.localForm() as f:
             f.set(0.0)
-        fem_petsc.assemble_vector(F, p._F)
+        fem_petsc.assemble_vector(F, p.F)
         F.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         return F.copy()
-    J = fem_petsc.assemble_matrix(p._J)
-    J.assemble()
+    J = p.create_jacobian()
+    p.assemble_jacobian(J)
     Jd = J.createVecLeft()
     J.mult(compat.petsc_vec(d), Jd)
     F0 = residual()

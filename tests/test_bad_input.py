@@ -121,13 +121,15 @@ def test_nan_in_state_is_detected(tmp_path):
     from run.problem import build_problem, set_initial_state
     from conftest import make_scene
     sc = make_scene()
+    from run.driver.checks import Diagnosis, StateIsSound, Step
     p = build_problem(sc)
     set_initial_state(p, sc)
-    p.check_state(0.0, 0.0)
+    sound = StateIsSound(0.0, True, Diagnosis(sc.flow, sc.consistent, []))
+    assert sound.check(Step.measured(p, 0.0, 0.0, 0.0)) is None
     p.y.x.array[3] = np.nan
-    with pytest.raises(RunStopped) as e:
-        p.check_state(0.5, 0.0)
-    assert e.value.kind == "nan" and "NaN" in str(e.value)
+    stop = sound.check(Step.measured(p, 0.0, 0.5, 0.5))
+    assert isinstance(stop, RunStopped)
+    assert stop.kind == "nan" and "NaN" in str(stop)
 
 
 def test_python3_on_path_without_dolfinx_reexecs_the_system_python(tmp_path):

@@ -360,8 +360,8 @@ def test_residual_jacobian_taylor_curved(case):
     for v in (xdot, d):
         v.assemble()
     shift = 7.0
-    J = st._shell if st.rank_one is not None else st._Jmat
-    st._ijacobian(st.ts, 0.0, x, xdot, shift, J, st._Pmat if st.reuse > 1 else st._Jmat)
+    J = st.shell if st.rank_one is not None else st.J_mat
+    st._ijacobian(st.ts, 0.0, x, xdot, shift, J, st.P_mat if st.reuse > 1 else st.J_mat)
     Jd = x.duplicate()
     J.mult(d, Jd)
     F = x.duplicate()
@@ -605,7 +605,7 @@ def test_helfrich_variation_matches_f_H_on_a_torus(degree, normal_rate, tangenti
                           discretization={"degree": degree})
         p = build_problem(sc)
         set_initial_state(p, sc)
-        b = fem_petsc.assemble_vector(p._forms["L_V"])     # -lambda dE/dX[w], lambda = 1
+        b = fem_petsc.assemble_vector(p.forms["L_V"])     # -lambda dE/dX[w], lambda = 1
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         x = ufl.SpatialCoordinate(p.mesh)
         rho = ufl.sqrt(x[0] ** 2 + x[1] ** 2)
@@ -664,8 +664,8 @@ def test_energy_term_taylor_curved(term, block):
     d.x.array[:] = rng.standard_normal(d.x.array.size)
     for g in list(f.values()) + [d]:
         g.x.scatter_forward()
-    geo = SurfaceGeometry(S.mesh, S.chart, f["u"], 4, normal_field=f["nh"])
-    geo.aux = {"H": f["H"]}
+    geo = SurfaceGeometry(S.mesh, S.chart, f["u"], 4, normal_field=f["nh"],
+                          mean_curvature=f["H"])
     E_form = cls(**kw).form(geo, f["q"])
     dE = scalar(ufl.derivative(E_form, f[block], d))
     E0 = scalar(E_form)
@@ -757,7 +757,7 @@ def test_fo_variation_tangential_part_matches_FOModel_tangential(kind, degree, g
                           discretization={"degree": degree})
         p = build_problem(sc)
         set_initial_state(p, sc)
-        b = fem_petsc.assemble_vector(p._forms["L_V"])     # -dE/dX[w] (lambda = 1)
+        b = fem_petsc.assemble_vector(p.forms["L_V"])     # -dE/dX[w] (lambda = 1)
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         X = p.Vc.tabulate_dof_coordinates()[:, :3]
         n = X / scale

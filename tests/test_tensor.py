@@ -171,7 +171,7 @@ def test_extrinsic_on_sphere_closed_form(kind):
         sc = make_curved(kind, level, radius=1.5)
         p = api_problem(sc)
         E = p.energies()
-        q2 = p._scalar(compat.compile_form(
+        q2 = p.measures.scalar(compat.compile_form(
             p.kind.norm2(p.geo, p.kind.value(p.flow.blocks.split(p.y)["q"], 3)) * p.geo.dA))
         Lc = sc.energy.L
         errs.append(abs(E["extrinsic"] - Lc / 1.5 ** 2 * q2) / (Lc / 1.5 ** 2 * q2))
@@ -239,7 +239,7 @@ def test_qtensor_stays_in_Q_on_a_moving_sphere(tmp_path):
     r.execute()
     p = r.problem
     Q = p.field_cartesian("q")
-    n = p.nodal_normals()
+    n = p.blocks.nodal_normals()
     assert np.abs(Q - np.swapaxes(Q, 1, 2)).max() < 1e-14
     assert np.abs(np.trace(Q, axis1=1, axis2=2)).max() < 1e-14
     qn = np.linalg.norm(np.einsum("pij,pj->pi", Q, n), axis=1) / np.linalg.norm(

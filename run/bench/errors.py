@@ -72,8 +72,8 @@ def l2_errors(problem, ref: Reference1D, quadrature_degree: int = 8) -> dict:
     bcell = basix.CellType.interval if cell == "interval" else basix.CellType.triangle
     X, w = basix.make_quadrature(bcell, quadrature_degree)
     B = _basis(cell, problem.degree, X)                            # (nq, nd)
-    ncell = len(problem._cells)
-    nodes = np.array([compat.cell_dofs(problem.Vc, c) for c in problem._cells])
+    ncell = len(problem.blocks.cells)
+    nodes = np.array([compat.cell_dofs(problem.Vc, c) for c in problem.blocks.cells])
     Yq = surf.Y0[:ncell, None, :] + np.einsum("cij,qj->cqi", surf.JY[:ncell], X)
     if cell == "interval":
         jac = np.abs(surf.JY[:ncell, 1, 0]) * surf.size[0]

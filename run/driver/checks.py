@@ -1,195 +1,55 @@
 """Per-step checks of the time loop, as small objects (a new check is a new object, not a new
-branch in run.evolve).
+branch in the loop). A check receives what it checks and returns a verdict; it changes
+nothing of the run.
 
-After every TS step the loop calls, in order, the *state checks* (``check(t, t_new, dt,
-target)``; they raise RunStopped) and, once the energy of the new state is known, the
-*energy checks* (``check(E_new, dt)``; they raise RunStopped or return ``RETRY`` to undo the
-step and try again with half of it). ``diagnose`` explains a step that could not be taken.
+After every TS step the loop measures the new state once (``Step``) and asks the *state
+checks* (``check(step)`` -> a RunStopped to stop with, or None); once the energy of the new
+state is known, the *energy checks* (``check(E_new, E_prev, E0, dt, t)`` -> RETRY to undo the
+step and try again with half of it, a RunStopped, or None). ``Diagnosis`` explains a run that
+got stuck (a step that could not be taken, a step size that collapsed).
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from run.process.errors import RunStopped
 
 RETRY = "retry"
 
 
-class StepSize:
-    """The step fell below time.dt_min before reaching the target time."""
+@dataclass(frozen=True)
+class Step:
+    """An accepted step as the state checks see it: from t to t_new (dt), heading for
+    ``target`` (the next snapshot or t_end), with the new state's facts measured once."""
 
-    def __init__(self, run):
-        self.run = run
+    t: float
+    t_new: float
+    dt: float
+    target: float
+    finite: bool           # no NaN/inf in the state
+    orientation: tuple     # (smallest oriented area ratio det(dX/dY), where)
 
-    def check(self, t, t_new, dt, target):
-        tm = self.run.scene.time
-        if dt < tm.dt_min and t_new < target - self.run.eps:
-            unstable = self.run.diagnosis.unstable(t_new, f"the step size fell to {dt:.3g}")
-            if unstable is not None:
-                raise unstable
-            raise RunStopped("dt-underflow",
-                             f"the step size fell to {dt:.3g} < time.dt_min = "
-                             f"{tm.dt_min:g} at t={t_new:.6g}: the solution is "
-                             "approaching a singularity (or time.dt_min is too large)", t_new)
-
-
-class StateIsSound:
-    """The accepted state is finite and not (nearly) folded (output.tangle_tol)."""
-
-    def __init__(self, run):
-        self.run = run
-
-    def check(self, t, t_new, dt, target):
-        try:
-            # the smallest oriented area ratio goes into the step's row (orientation_min)
-            self.run.omin = self.run.problem.check_state(t_new,
-                                                         self.run.scene.output.tangle_tol)
-        except RunStopped as stop:
-            unstable = self.run.diagnosis.unstable(t_new, f"the surface folded ({stop})") \
-                if stop.kind == "tangled" else None
-            raise (unstable or stop) from None
-
-
-class MeshQuality:
-    """A moving closed surface whose total-Lagrangian mesh degenerates (output.min_angle):
-    stop with the time, the place and the angle rather than go on with meaningless
-    cells (the geometry and curvature of a sliver are not resolved)."""
-
-    def __init__(self, run):
-        self.run = run
-        self.tol = run.scene.output.min_angle
-
-    def check(self, t, t_new, dt, target):
-        angle, at = self.run.problem.min_angle(where=True)
-        if angle < self.tol:
-            place = ", ".join(f"{v:.3g}" for v in at)
-            raise RunStopped(
-                "degenerate-mesh",
-                f"the Lagrangian mesh degenerates at t={t_new:.6g}: its smallest angle fell to "
-                f"{angle:.3g} degrees (< output.min_angle = {self.tol:g}) near the reference "
-                f"point (x, y, z)=({place}); the material parameterization is dragged "
-                "tangentially (no ALE remeshing yet): use smoother initial data, "
-                "flow.motion = \"normal\", or lower output.min_angle to go on", t_new)
-
-
-class WellPosed:
-    """An inconsistent pair whose principal symbol is ill-posed at the state (run/stability)."""
-
-    def __init__(self, run):
-        from run.driver.stability import SymbolCheck
-        self.run = run
-        self.symbol = SymbolCheck(run.problem)
-
-    def check(self, t, t_new, dt, target):
-        w, where = self.symbol.worst()
-        if w < -1e-8:
-            f = self.run.scene.flow
-            raise RunStopped(
-                "ill-posed",
-                f"flow.gauge = {f.gauge} with flow.time_derivative = {f.time_derivative} "
-                f"is ill-posed at t={t_new:.6g}: the linearized flow grows short waves like "
-                f"exp(lambda K k^4 c t) with c = {-w:.3g} |q|^2 > 0 near (y1, y2) = "
-                f"({where[0]:.3g}, {where[1]:.3g}) ({self._why()}, "
-                "run/stability.py), so the finer the mesh the sooner it blows up and no result "
-                "could be trusted; use a consistent pair, or set flow.check_well_posed = false "
-                "to watch the blow-up", t_new)
-
-
-    def _why(self):
-        k = self.run.problem.kind
-        if k.order == 1:
-            return "c = (q.n)^2 for a wave along n"
-        if k.name == "qtensor":
-            return ("on Q-tensors the upper-upper and lower-lower transports differ by the "
-                    "area dilation, +-(div V) q, and their product feeds -|q|^2 back")
-        return "the transport of the time derivative against the gauge's"
-
-
-class MaxSteps:
-    """limits.max_steps accepted steps."""
-
-    def __init__(self, run):
-        self.run = run
-        self.n = 0
-
-    def check(self, t, t_new, dt, target):
-        self.n += 1
-        limit = self.run.scene.limits.max_steps
-        if self.n > limit:
-            raise RunStopped("max-steps", f"{limit} steps were taken by t={t:.6g} "
-                             f"(limits.max_steps = {limit}); raise limits.max_steps or "
-                             "time.dt_max if the run really needs more", t)
-
-
-class EnergyDecreases:
-    """time.energy_control: a consistent pair dissipates, so a step that raises E is too long:
-    undo it and retry with half the step (as TS itself does for a failed Newton solve)."""
-
-    def __init__(self, run):
-        self.run = run
-        # what counts as a rise: above the noise of the nonlinear solve. Newton on the
-        # assembled Jacobian converges to round-off (1e-12 of E is noise); the matrix-free
-        # operator (finite differences, Eisenstat-Walker) leaves ~1e-10 (a vesicle near its
-        # equilibrium with stiff penalties "rose" by 1e-11 and was halved down to dt_min)
-        self.noise = 1e-10 if run.stepper.matrix_free else 1e-12
-
-    def check(self, E_new, dt):
-        r = self.run
-        E_prev = r.last_row["energy"]
-        rise = E_new - E_prev
-        # (relative to the larger of |E_prev|, |E0|: energies with Landau terms pass through
-        # zero, where |E_prev| alone would make solver noise a rise)
-        scale = max(abs(E_prev), abs(r.E0))
-        if not (rise > self.noise * scale and rise > 1e-14 * abs(r.E0)):
-            return None
-        if dt / 2 < r.scene.time.dt_min:
-            raise RunStopped("dt-underflow", f"the energy of this consistent pair rises "
-                             f"at t={r.t:.6g} even with steps of {dt / 2:.3g} < "
-                             f"time.dt_min: the discrete flow is not dissipative here", r.t)
-        return RETRY
-
-
-class FiniteEnergy:
-    def __init__(self, run):
-        self.run = run
-
-    def check(self, E_new, dt):
-        if not math.isfinite(E_new):
-            t = self.run.stepper.ts.getTime()
-            raise RunStopped("nan", f"the energy is not finite at t={t:.6g}", t)
-        return None
-
-
-def state_checks(run) -> list:
-    """The state checks a scene calls for (the symbol only for inconsistent pairs)."""
-    sc = run.scene
-    checks = [StepSize(run), StateIsSound(run), MaxSteps(run)]
-    if run.problem.geo.codim == 1 and run.problem.has("u") and sc.output.min_angle > 0:
-        checks.append(MeshQuality(run))
-    # the principal-symbol check is derived for the flat in-plane flow (run/stability.py)
-    if sc.flow.check_well_posed and not sc.consistent and \
-            run.problem.has("q") and run.problem.geo.codim == 0 and run.problem.has("u"):
-        checks.append(WellPosed(run))
-    return checks
-
-
-def energy_checks(run) -> list:
-    checks = []
-    if run.scene.time.energy_control and run.scene.consistent:
-        checks.append(EnergyDecreases(run))
-    return checks + [FiniteEnergy(run)]
+    @classmethod
+    def measured(cls, problem, t: float, t_new: float, target: float) -> "Step":
+        """Collective: the facts of the problem's current state."""
+        finite = problem.finite()
+        orientation = problem.orientation_min() if finite else (float("nan"), ())
+        return cls(t, t_new, t_new - t, target, finite, orientation)
 
 
 class Diagnosis:
     """Why a run got stuck: an inconsistent pair whose energy rose (unstable), a folding
-    parameterization (tangled), or a solver that fails (diverged)."""
+    parameterization (tangled), or a solver that fails (diverged). ``flow``: the scene's
+    [flow] section, ``consistent``: the pair is consistent, ``rows``: energy.csv's rows so
+    far (the run's EnergyLog.rows, read, not kept)."""
 
-    def __init__(self, run):
-        self.run = run
+    def __init__(self, flow, consistent: bool, rows: list):
+        self.flow, self.consistent, self.rows = flow, consistent, rows
 
     def energy_rise(self):
         """(t0, E0, E1) if the energy rose over the recent accepted steps, else None."""
-        rows = self.run.log.rows if self.run.log else []
+        rows = self.rows
         if len(rows) < 3:
             return None
         k = len(rows) - 1
@@ -199,13 +59,12 @@ class Diagnosis:
             return None
         return rows[k]["t"], rows[k]["energy"], rows[-1]["energy"]
 
-    def unstable(self, t, what):
+    def unstable(self, t, what) -> RunStopped | None:
         """For an inconsistent pair whose energy rose before the run got stuck."""
-        f = self.run.scene.flow
         rise = self.energy_rise()
-        if self.run.scene.consistent or rise is None:
+        if self.consistent or rise is None:
             return None
-        last = self.run.last_row
+        f, last = self.flow, self.rows[-1]
         return RunStopped(
             "unstable",
             f"{what} at t={t:.6g} after the energy rose from {rise[1]:.4g} (t={rise[0]:.4g}) "
@@ -215,23 +74,205 @@ class Diagnosis:
             "flow is unstable from this state (ill-posed if it happens earlier on finer meshes: "
             "docs/hard_cases.md)", t)
 
-    def failed_step(self, reason, t, dt, folded):
-        """Raise the reason why no step could be taken after t."""
+    def failed_step(self, reason, t, tried, folded) -> RunStopped:
+        """Why no step could be taken after t (TS reason ``reason``, the last step tried
+        ``tried``, ``folded``: a Newton iterate folded the surface)."""
         unstable = self.unstable(t, "no step converged")
         if unstable is not None:
-            raise unstable
-        r = self.run
-        tried = r.stepper.ts.getTimeStep()
-        omin = r.last_row["orientation_min"] if r.last_row else 1.0
+            return unstable
+        omin = self.rows[-1]["orientation_min"] if self.rows else 1.0
         if folded or omin < 1e-2:
-            raise RunStopped(
+            return RunStopped(
                 "tangled",
                 f"the surface parameterization folds after t={t:.6g}: det(dX/dY) = {omin:.3g} "
                 f"and no step (dt down to ~{tried:.3g}) converges "
                 "without folding, i.e. the total-Lagrangian mesh tangles (material folding of "
                 "this gauge/time-derivative model, see README)", t)
-        raise RunStopped(
+        return RunStopped(
             "diverged",
             f"the nonlinear solve failed repeatedly at t={t:.6g} (PETSc TS reason {reason}, "
             f"last step tried {tried:.3g}); try a smaller time.dt, "
             "-gf_snes_linesearch_type bt, or -gf_snes_monitor to see the iterations", t)
+
+
+# -- state checks ------------------------------------------------------------------------------
+class StateCheck:
+    """``at_start``: also asked about the initial state (a Step of length 0 at t = 0)."""
+
+    at_start = False
+
+    def check(self, step: Step) -> RunStopped | None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class StepSize(StateCheck):
+    """The step fell below time.dt_min before reaching the target time."""
+
+    def __init__(self, dt_min: float, eps: float, diagnosis: Diagnosis):
+        self.dt_min, self.eps, self.diagnosis = dt_min, eps, diagnosis
+
+    def check(self, step):
+        if step.dt < self.dt_min and step.t_new < step.target - self.eps:
+            return self.diagnosis.unstable(step.t_new, f"the step size fell to {step.dt:.3g}") \
+                or RunStopped("dt-underflow",
+                              f"the step size fell to {step.dt:.3g} < time.dt_min = "
+                              f"{self.dt_min:g} at t={step.t_new:.6g}: the solution is "
+                              "approaching a singularity (or time.dt_min is too large)",
+                              step.t_new)
+        return None
+
+
+class StateIsSound(StateCheck):
+    """The accepted state is finite and not (nearly) folded (output.tangle_tol); ``field``:
+    the problem has a field (a folding field model, not a shrinking geometric flow)."""
+
+    def __init__(self, tangle_tol: float, field: bool, diagnosis: Diagnosis):
+        self.tol, self.field, self.diagnosis = tangle_tol, field, diagnosis
+
+    def check(self, step):
+        t = step.t_new
+        if not step.finite:
+            return RunStopped("nan", f"the state contains NaN/inf at t={t:.6g}; the last "
+                              "finite state is kept in the output", t)
+        omin, where = step.orientation
+        if omin > self.tol:
+            return None
+        at = ", ".join(f"{w:.3g}" for w in where)
+        coords = "(y1, y2)" if len(where) == 2 else "(x, y, z)"
+        if self.field:
+            why = ("the total-Lagrangian mesh tangles here (physical material folding of "
+                   "this gauge/time-derivative model, see README)")
+        else:
+            # a geometric flow that shrinks the surface (MCF near extinction) or compresses
+            # its parameterization
+            why = (f"the surface has shrunk or its cells are compressed {1 / omin:.0f}:1 "
+                   "here (a geometric flow near extinction, or tangential compression "
+                   "of the mesh); lower output.tangle_tol to go further")
+        stop = RunStopped(
+            "tangled",
+            f"the surface parameterization {'folds' if self.field else 'degenerates'}"
+            f" at t={t:.6g}: the oriented area ratio det(dX/dY) reached {omin:.3g} <= "
+            f"{self.tol:g} near {coords}=({at}); " + why, t)
+        return self.diagnosis.unstable(t, f"the surface folded ({stop})") or stop
+
+
+class MaxSteps(StateCheck):
+    """limits.max_steps accepted steps."""
+
+    def __init__(self, limit: int):
+        self.limit = limit
+        self.n = 0
+
+    def check(self, step):
+        self.n += 1
+        if self.n > self.limit:
+            return RunStopped("max-steps", f"{self.limit} steps were taken by t={step.t:.6g} "
+                              f"(limits.max_steps = {self.limit}); raise limits.max_steps or "
+                              "time.dt_max if the run really needs more", step.t)
+        return None
+
+
+class MeshQuality(StateCheck):
+    """A moving closed surface whose total-Lagrangian mesh degenerates (output.min_angle):
+    stop with the time, the place and the angle rather than go on with meaningless cells
+    (the geometry and curvature of a sliver are not resolved)."""
+
+    def __init__(self, problem, min_angle: float):
+        self.problem, self.tol = problem, min_angle
+
+    def check(self, step):
+        angle, at = self.problem.min_angle(where=True)
+        if angle >= self.tol:
+            return None
+        place = ", ".join(f"{v:.3g}" for v in at)
+        return RunStopped(
+            "degenerate-mesh",
+            f"the Lagrangian mesh degenerates at t={step.t_new:.6g}: its smallest angle fell "
+            f"to {angle:.3g} degrees (< output.min_angle = {self.tol:g}) near the reference "
+            f"point (x, y, z)=({place}); the material parameterization is dragged "
+            "tangentially (no ALE remeshing yet): use smoother initial data, "
+            "flow.motion = \"normal\", or lower output.min_angle to go on", step.t_new)
+
+
+class WellPosed(StateCheck):
+    """An inconsistent pair whose principal symbol is ill-posed at the state
+    (run.driver.stability), checked from the initial state on."""
+
+    at_start = True
+
+    def __init__(self, problem, flow):
+        from run.driver.stability import SymbolCheck
+        self.symbol = SymbolCheck(problem)
+        self.flow = flow
+        self.reason = problem.kind.ill_posed_reason
+
+    def check(self, step):
+        w, where = self.symbol.worst()
+        if w >= -1e-8:
+            return None
+        f = self.flow
+        return RunStopped(
+            "ill-posed",
+            f"flow.gauge = {f.gauge} with flow.time_derivative = {f.time_derivative} "
+            f"is ill-posed at t={step.t_new:.6g}: the linearized flow grows short waves like "
+            f"exp(lambda K k^4 c t) with c = {-w:.3g} |q|^2 > 0 near (y1, y2) = "
+            f"({where[0]:.3g}, {where[1]:.3g}) ({self.reason}, run/driver/stability.py), so "
+            "the finer the mesh the sooner it blows up and no result could be trusted; use a "
+            "consistent pair, or set flow.check_well_posed = false to watch the blow-up",
+            step.t_new)
+
+
+def state_checks(scene, problem, diagnosis: Diagnosis, eps: float) -> list[StateCheck]:
+    """The state checks a scene calls for (the symbol only for inconsistent pairs)."""
+    checks = [StepSize(scene.time.dt_min, eps, diagnosis),
+              StateIsSound(scene.output.tangle_tol, problem.has("q"), diagnosis),
+              MaxSteps(scene.limits.max_steps)]
+    moving = problem.has("u")
+    if problem.geo.codim == 1 and moving and scene.output.min_angle > 0:
+        checks.append(MeshQuality(problem, scene.output.min_angle))
+    # the principal-symbol check is derived for the flat in-plane flow (run.driver.stability)
+    if scene.flow.check_well_posed and not scene.consistent and problem.has("q") and \
+            problem.geo.codim == 0 and moving:
+        checks.append(WellPosed(problem, scene.flow))
+    return checks
+
+
+# -- energy checks -----------------------------------------------------------------------------
+class EnergyDecreases:
+    """time.energy_control: a consistent pair dissipates, so a step that raises E is too long:
+    undo it and retry with half the step (as TS itself does for a failed Newton solve).
+
+    What counts as a rise is above the noise of the nonlinear solve: Newton on the assembled
+    Jacobian converges to round-off (1e-12 of E); the matrix-free operator (finite
+    differences, Eisenstat-Walker tolerances) leaves ~1e-10."""
+
+    def __init__(self, dt_min: float, matrix_free: bool):
+        self.dt_min = dt_min
+        self.noise = 1e-10 if matrix_free else 1e-12
+
+    def check(self, E_new, E_prev, E0, dt, t):
+        rise = E_new - E_prev
+        # (relative to the larger of |E_prev|, |E0|: energies with Landau terms pass through
+        # zero, where |E_prev| alone would make solver noise a rise)
+        scale = max(abs(E_prev), abs(E0))
+        if not (rise > self.noise * scale and rise > 1e-14 * abs(E0)):
+            return None
+        if dt / 2 < self.dt_min:
+            return RunStopped("dt-underflow", f"the energy of this consistent pair rises "
+                              f"at t={t:.6g} even with steps of {dt / 2:.3g} < "
+                              f"time.dt_min: the discrete flow is not dissipative here", t)
+        return RETRY
+
+
+class FiniteEnergy:
+    def check(self, E_new, E_prev, E0, dt, t):
+        if not math.isfinite(E_new):
+            return RunStopped("nan", f"the energy is not finite at t={t + dt:.6g}", t + dt)
+        return None
+
+
+def energy_checks(scene, matrix_free: bool) -> list:
+    checks = []
+    if scene.time.energy_control and scene.consistent:
+        checks.append(EnergyDecreases(scene.time.dt_min, matrix_free))
+    return checks + [FiniteEnergy()]

@@ -1,13 +1,13 @@
 """Run one scene: build the problem, step it to t_end, write everything as it goes.
 
-The run's life cycle is here (set-up, the loop, the final writes); the time loop itself is
-run.timeloop (a TS step, the per-step checks of run.checks, energy.csv, snapshots), the
-synchronised stop and the final writes are run.stopping. Whatever stops a run -- a folded
-surface, NaN, a solver that fails repeatedly, a signal, a full disk -- what was computed is
-kept: energy.csv holds every accepted step, the
-last good state is written for ParaView, and summary.json says why the run stopped. Every
-rank leaves the loop at the same step boundary (``_sync``), so the final writes never wait
-for a rank that is elsewhere.
+The run's life cycle is here: set-up (the problem and its initial state, energy.csv, the
+stepper with the scene's linear solver and scheme, the snapshots, the time loop), the loop
+(run.driver.timeloop), and the final writes. Whatever stops a run -- a folded surface, NaN, a
+solver that fails repeatedly, a signal, a full disk -- what was computed is kept: energy.csv
+holds every accepted step, the last good state is written for ParaView, and summary.json says
+why the run stopped. Every rank leaves the loop at the same step boundary
+(run.driver.stopping.Synchronizer), so the final writes never wait for a rank that is
+elsewhere.
 """
 from __future__ import annotations
 
@@ -17,23 +17,21 @@ from pathlib import Path
 
 from mpi4py import MPI
 
-from run.driver import checks
 from run import outdir
+from run.driver.checks import Diagnosis
+from run.driver.stopping import Synchronizer, output_stop, signal_stop
+from run.driver.timeloop import TimeLoop, columns
+from run.output.energy_log import EnergyLog
+from run.output.pictures import Pictures
+from run.output.snapshots import snapshots_for
+from run.output.summary import RunRecord, Summary
+from run.problem import build_problem, set_initial_state
 from run.process import signals
-from run.output import writers
-from run.problem.compose import build_problem
-from run.problem.initial import set_initial_state
 from run.process.errors import InputError, RunStopped
-from run.output.formats import EnergyLog
+from run.process.watchdog import Watchdog
+from run.solvers.jacobian import reuse_interval
 from run.solvers.linear import LINEAR, resolve as resolve_linear
 from run.solvers.stepper import TimeStepper
-from run.driver.stopping import Stopping
-from run.driver.timeloop import TimeLoop
-from run.process.watchdog import Watchdog
-
-BASE_COLUMNS = ["t", "dt", "energy", "dissipation", "rate_predicted", "rate_measured",
-                "rate_predicted_step", "gauge_rate"]
-TAIL_COLUMNS = ["newton_iterations", "rejected_steps", "orientation_min"]
 
 
 def _quiet_echo(echo):
@@ -50,39 +48,57 @@ def _quiet_echo(echo):
     return out
 
 
-class Run(TimeLoop, Stopping):
-    """One run of a scene; ``execute`` steps to the end or stops cleanly (RunStopped)."""
+class Run:
+    """One run of a scene (a run.scene.Scene) into ``out_dir``; ``execute`` steps to the end
+    or stops cleanly (RunStopped). ``on_snapshot(t, problem)``, if set before ``execute``, is
+    called on every rank at each snapshot."""
 
-    def __init__(self, scene: dict, out_dir: Path, comm=MPI.COMM_WORLD, echo=print,
+    def __init__(self, scene, out_dir: Path, comm=MPI.COMM_WORLD, echo=print,
                  scene_path: str | None = None, overwrite: bool = False):
         self.scene, self.out, self.comm = scene, Path(out_dir), comm
         self.rank = comm.rank
         self.echo = _quiet_echo(echo) if self.rank == 0 else (lambda *a, **k: None)
-        self.scene_path = scene_path
         self.overwrite = overwrite
-        self.on_snapshot = None    # callable(t, problem), on every rank, at each snapshot
-        self.wall = {"start": time.perf_counter()}
-        self.status = "running"
-        self.stop: RunStopped | None = None
+        self.on_snapshot = None
+        self.record = RunRecord(scene, scene_path, comm.size)
         self.folder: outdir.OutputFolder | None = None
-        self.log: EnergyLog | None = None
-        self.stepper: TimeStepper | None = None
-        self.linear_solver: str | None = None
-        self.snapshots: writers.Snapshots | None = None
-        self.last_row = None
-        self.energy_rejections = 0
-        self.warnings: list[str] = []
-        self.t = 0.0
-        self.E0 = None
-        self.eps = 1e-12 * scene.time.t_end
+        self.summary_writer: Summary | None = None
+        self.summary: dict | None = None
+        self.problem = self.log = self.stepper = self.snapshots = self.loop = None
         self.phase = "setup"
+
+    # -- how it stands ------------------------------------------------------------------------
+    @property
+    def status(self) -> str:
+        return self.record.status
+
+    @property
+    def stop(self) -> RunStopped | None:
+        return self.record.stop
+
+    @property
+    def wall(self) -> dict:
+        return self.record.wall
+
+    @property
+    def warnings(self) -> list:
+        return self.record.warnings
+
+    @property
+    def last_row(self) -> dict | None:
+        return self.log.last if self.log is not None else None
+
+    def energy_law_check(self) -> dict:
+        """The run's energy law (eq:dissipation) from energy.csv's rows."""
+        from run.output.energy_log import energy_law
+        return energy_law(self.log.rows if self.log else [])
 
     # -- the run ----------------------------------------------------------------------------
     def execute(self):
+        rec = self.record
         path = outdir.prepare(self.out, self.comm, self.overwrite)
         self.folder = outdir.OutputFolder(path, self.rank)
-        self.summary_writer = writers.Summary(self)
-        self.snapshots = writers.snapshots_for(self)
+        self.summary_writer = Summary(rec, self.folder, self.rank)
         watchdog = Watchdog(path) if self.rank == 0 else None
         self.summary = self.summary_writer.write()
         error = None
@@ -92,22 +108,26 @@ class Run(TimeLoop, Stopping):
             signals.set_mode("stepping")
             signals.on_signal(self._signal_now)
             self.phase = "stepping"
-            self._loop()
-            self.status = "completed"
+            try:
+                self.loop.run()
+            finally:
+                if self.loop.elapsed is not None:
+                    self.wall["time_stepping"] = self.loop.elapsed
+            rec.status = "completed"
         except RunStopped as stop:
-            self.status, self.stop = "stopped", stop
+            rec.status, rec.stop = "stopped", stop
         except InputError as e:
-            self.status, error = "failed", e
-            self.stop = RunStopped("bad-input", str(e))
+            rec.status, error = "failed", e
+            rec.stop = RunStopped("bad-input", str(e))
         except (signals.Interrupted, KeyboardInterrupt) as e:
             signum = getattr(e, "signum", 2)
-            self.status, self.stop = "stopped", self._signal_stop(signum)
+            rec.status, rec.stop = "stopped", self._signal_stop(signum)
         except BaseException as e:
             # an internal error: the entry point logs the traceback; write what is known
             # without any collective (the other ranks may be elsewhere)
-            self.status, error = "failed", e
-            self.stop = RunStopped("internal-error", f"{type(e).__name__}: {e}",
-                                   self.last_row["t"] if self.last_row else None)
+            rec.status, error = "failed", e
+            rec.stop = RunStopped("internal-error", f"{type(e).__name__}: {e}",
+                                  self.last_row["t"] if self.last_row else None)
             self.phase = "broken"
         finally:
             signals.set_mode("final")
@@ -119,8 +139,8 @@ class Run(TimeLoop, Stopping):
                     watchdog.done()
         if error is not None:
             raise error
-        if self.stop is not None:
-            raise self.stop
+        if rec.stop is not None:
+            raise rec.stop
         return self.summary
 
     def _setup(self):
@@ -137,25 +157,29 @@ class Run(TimeLoop, Stopping):
         for a in info["active_terms"]:
             self.echo("  term: " + a)
         self.echo(f"  forms compiled in {p.compile_time:.2f} s")
-        columns = (BASE_COLUMNS + [f"E_{t.name}" for t in p.energy]
-                   + [f"E_{c.name}" for c in p.constraints] + TAIL_COLUMNS
-                   + (["tangency_rate"] if "tangency" in p._rates else [])
-                   + list(p.geometry_measures()))
-        self.log = EnergyLog(self.folder, columns)
+        self.log = EnergyLog(self.folder, columns(p))
         tm = sc.time
         linear = LINEAR[resolve_linear(sc, p)]
-        self.linear_solver = linear.name
+        self.record.linear_solver = linear.name
         self.echo(f"  linear solver: {linear.name} ({linear.description})")
-        if linear.reuse is not None and sc.solver.reuse_preconditioner == 0:
-            p.reuse = linear.reuse
+        reuse = reuse_interval(sc.solver.reuse_preconditioner, linear, p.surface.tdim)
         self.stepper = TimeStepper(p, sc.scheme, tm.dt, tm.adaptive, tm.rtol, tm.atol,
                                    tm.dt_min, tm.dt_max, matrix_free=sc.matrix_free,
-                                   error_control=tm.error_control, linear=linear)
-        self.state_checks = checks.state_checks(self)
-        self.energy_checks = checks.energy_checks(self)
-        self.diagnosis = checks.Diagnosis(self)
-        self.summary_writer.collect()
+                                   error_control=tm.error_control, linear=linear, reuse=reuse,
+                                   petsc_table=sc.petsc_options)
+        self.snapshots = snapshots_for(sc, p, self.folder, self.on_snapshot)
+        diagnosis = Diagnosis(sc.flow, sc.consistent, self.log.rows)
+        self.loop = TimeLoop(sc, p, self.stepper, self.log, self.snapshots, diagnosis,
+                             Synchronizer(self.comm, self.folder, self.log), self.echo,
+                             self._warn)
+        self.summary_writer.follow(self.log, self.snapshots)
+        self._collect()
         self.summary = self.summary_writer.write()
+
+    def _collect(self):
+        """Collective: the summary's parts that need every rank."""
+        self.summary_writer.collect(self.problem, self.stepper,
+                                    self.loop.energy_rejections if self.loop else 0)
 
     def _headline(self, p) -> str:
         sc = self.scene
@@ -165,9 +189,8 @@ class Run(TimeLoop, Stopping):
         if sc.flat:
             where = "1D reduction (y1-invariant)" if sc.reduced else "2D"
         else:
-            surf = p.surface
-            where = (f"{s.kind} (refinement {s.refinement}, P{surf.geometry_degree} "
-                     f"geometry, h = {surf.h:.3g}), motion {f.motion}")
+            where = (f"{s.kind} (refinement {s.refinement}, P{p.surface.geometry_degree} "
+                     f"geometry, h = {p.surface.h:.3g}), motion {f.motion}")
         return f"{field}, {where}"
 
     def _warn(self, msg: str):
@@ -179,10 +202,68 @@ class Run(TimeLoop, Stopping):
             except (OSError, ValueError):
                 pass
 
-    def _unused_options(self):
-        """PETSc options under the prefix that nothing read (typos): said, not ignored."""
-        unused = self.stepper.unused_options()
-        if unused:
-            msg = (f"PETSc options not used by any solver: {', '.join(unused)} (a typo, or an "
-                   "option of a solver type that is not in use; -gf_ts_view shows the solver)")
-            self._warn(msg)
+    # -- how it stops -----------------------------------------------------------------------
+    def _signal_stop(self, signum) -> RunStopped:
+        t = self.last_row["t"] if self.last_row else None
+        return signal_stop(signum, t, stepping=self.phase == "stepping")
+
+    def _signal_now(self, signum):
+        """From the signal handler (rank 0 writes; nothing collective): summary.json says
+        stopped at once, in case the process is killed before the final writes."""
+        if self.rank != 0 or self.folder is None:
+            return
+        rec = self.record
+        status, stop = rec.status, rec.stop
+        rec.status, rec.stop = "stopped", self._signal_stop(signum)
+        try:
+            self.summary_writer.write()
+        finally:
+            rec.status, rec.stop = status, stop
+
+    def _finish(self):
+        """Collective part first (last state, ranges, counters), then rank 0 writes: the last
+        good state, the plots, summary.json. A further signal skips the optional writes."""
+        rec, folder = self.record, self.folder
+        t1 = time.perf_counter()
+        if self.stepper is not None:
+            self.stepper.release_options()
+        if self.log is not None and self.rank == 0:
+            self.log.check()
+            self.log.close()
+        lost = self.rank == 0 and folder.failure is not None and folder.failure.lost
+        if lost and folder.recreate():
+            # the folder disappeared during the run: write what was computed again
+            folder.write_text("energy.csv", self.log.text() if self.log else "")
+            if self.snapshots is not None:
+                self.snapshots.pvd.clear()   # the snapshot files went with the folder
+        last = None
+        if self.phase == "stepping" and rec.stop is not None and self.last_row is not None:
+            self.stepper.restore()
+            # the last state is already on disk if it was the last snapshot (rank 0 knows;
+            # every rank must take the same decision, since gathering is collective)
+            done = self.comm.bcast(self.snapshots.last_written_at(self.last_row["t"]), root=0)
+            if not done:
+                last = self.snapshots.gather(self.last_row["t"], self.last_row["energy"])
+        if self.phase != "broken" and self.problem is not None:
+            self._collect()
+        if rec.stop is not None and rec.stop.kind == "output-error":
+            rec.stop = output_stop(rec.stop, self.comm, folder, self.log, lost)
+        if self.rank == 0:
+            if self.snapshots is not None:
+                try:
+                    with signals.optional():
+                        self.snapshots.write(last, tag="last")
+                except signals.SkipOutput:
+                    folder.skipped.append("surface_last.vtu")
+            # the complete summary before the pictures (which take longest): a run killed
+            # now (mpirun sends SIGKILL ~1 s after SIGTERM) still has it
+            self.summary_writer.write()
+            if self.snapshots is not None:
+                try:
+                    Pictures(self.scene, folder).write(self.log.rows, self.snapshots,
+                                                       self.problem, rec.stop)
+                except signals.SkipOutput:
+                    folder.skipped += ["energy.png", "field.png"]
+        self.wall["output_plots"] = time.perf_counter() - t1
+        self.wall["total"] = time.perf_counter() - self.wall["start"]
+        self.summary = self.summary_writer.write()

@@ -29,58 +29,40 @@ above is not the whole story.
 from __future__ import annotations
 
 import numpy as np
-import ufl
-from mpi4py import MPI
 from dolfinx import fem
 
+from forms.fields import KINDS, Batched
+from forms.flow import wave_data
+from forms.system import linearization, state_rate_form
 from run.process import compat
 
 N_DIRECTIONS = 36
 
 
-class _Batched(np.ndarray):
-    """A stack of matrices whose ``.T`` transposes each matrix (so the registry's operators,
-    written as matrix algebra, act on many points at once)."""
-
-    @property
-    def T(self):
-        return np.swapaxes(np.asarray(self), -1, -2).view(_Batched)
-
-
-def _B(transport, q, n):
-    """B_T(n) for many points: q (P, 2) or (P, 2, 2), n (P, 2) -> (P, 2, 2) or (P, 4, 2)."""
-    P = q.shape[0]
-    tensor = q.ndim == 3
-    B = np.zeros((P, 4 if tensor else 2, 2))
+def _B(kind, transport, q, n):
+    """B_T(n) for many points: the columns T[e_j n^T] q, j = 1, 2, of the kind's transport
+    (forms.fields: transport_columns), q (P, 2) or (P, 2, 2), n (P, 2) -> (P, k, 2)."""
+    cols = []
     for j in range(2):
         e = np.zeros(2)
         e[j] = 1.0
-        G = np.einsum("i,pj->pij", e, n).view(_Batched)  # e_j n^T at every point
-        if tensor:
-            t = transport.apply(G, q.view(_Batched))
-            if t is not None:
-                B[:, :, j] = np.asarray(t).reshape(P, 4)
-            continue
-        M = transport.operator(G)
-        if M is None:
-            continue
-        B[:, :, j] = np.einsum("pik,pk->pi", np.asarray(M), q)
-    return B
+        G = np.einsum("i,pj->pij", e, n).view(Batched)  # e_j n^T at every point
+        cols.append(kind.transport_columns(transport, G, q))
+    return np.stack(cols, axis=2)
 
 
-#: orthonormal bases (columns, row-major flattening) of the 2x2 field spaces
-BASES = {
-    "tensor": np.eye(4),
-    "qtensor": np.array([[1, 0], [0, 1], [0, 1], [-1, 0]], float) / np.sqrt(2.0),
-}
+def symbol(kind, gauge, time_derivative, q, n):
+    """C(n) = E^T B_Phi(n) B_Psi(n)^T E on the kind's field space (E = kind.symbol_basis):
+    (P, k, k) for fields q (P, 2) or (P, 2, 2) and unit directions n (P, 2)."""
+    E = kind.symbol_basis
+    C = np.einsum("pij,pkj->pik", _B(kind, time_derivative, q, n), _B(kind, gauge, q, n))
+    return np.einsum("ia,pij,jb->pab", E, C, E)
 
 
 def tensor_symbol(gauge, time_derivative, q, n, kind="qtensor"):
-    """C(n) = E^T B_Phi(n) B_Psi(n)^T E for 2x2 tensors q (P, 2, 2) and unit directions n
-    (P, 2): (P, k, k) with k = 4 (tensor) or 2 (qtensor)."""
-    E = BASES[kind]
-    C = np.einsum("pij,pkj->pik", _B(time_derivative, q, n), _B(gauge, q, n))
-    return np.einsum("ia,pij,jb->pab", E, C, E)
+    """C(n) of a 2-tensor kind (by name) for 2x2 tensors q (P, 2, 2): (P, k, k) with k = 4
+    (tensor) or 2 (qtensor)."""
+    return symbol(KINDS[kind], gauge, time_derivative, q, n)
 
 
 def min_real_eig(C):
@@ -107,19 +89,19 @@ class SymbolCheck:
         geo = problem.geo
         if geo.codim != 0 or problem.m != 2:
             raise NotImplementedError("the symbol check is written for flat in-plane scenes")
-        from run.problem.gradient_flow import quadrature_points
-        pts = quadrature_points(problem.mesh, 2)
+        pts = compat.quadrature_points(problem.mesh, 2)
         self.kind = problem.kind
-        if self.kind.order == 0:
-            raise NotImplementedError("a scalar field has one gauge: nothing to check")
-        q = self.kind.value(problem.flow.blocks.split(problem.y)["q"], 2)
+        if self.kind.symbol_basis is None:
+            raise NotImplementedError(f"a {self.kind.description} has one gauge: nothing to "
+                                      "check")
+        q, grads = wave_data(problem.flow)
         self._eq = compat.expression(q, pts)
         # rows of X_xi^{-1}: current gradients of the parameters; the resolved ones are the
         # admissible wave directions of a reduced (symmetric) scene
-        self._en = compat.expression(geo.g_inv * geo.X_xi.T, pts)
+        self._en = compat.expression(grads, pts)
         self.reduced = len(problem.surface.chart.fixed) > 0
         self.n_fixed = len(problem.surface.chart.fixed)
-        self._cells = problem._cells
+        self._cells = problem.blocks.cells
         self.consistent = problem.gauge.name == problem.time_derivative.name
 
     def worst(self):
@@ -130,9 +112,8 @@ class SymbolCheck:
         if self.consistent:
             return 0.0, (np.nan, np.nan)
         mesh, cells = p.mesh, self._cells
-        tensor = self.kind.order == 2
         q = np.asarray(compat.eval_expression(self._eq, mesh, cells)).reshape(
-            (-1, 2, 2) if tensor else (-1, 2))
+            (-1,) + self.kind.shape(2))
         N = np.asarray(compat.eval_expression(self._en, mesh, cells)).reshape(-1, 2, 2)
         npts = q.shape[0] // max(len(cells), 1)
         q2 = np.sum(q.reshape(len(q), -1) ** 2, axis=1)
@@ -145,10 +126,7 @@ class SymbolCheck:
         worst = np.full(q.shape[0], np.inf)
         for n in dirs:
             n = n / np.linalg.norm(n, axis=1)[:, None]
-            if tensor:
-                C = tensor_symbol(p.gauge, p.time_derivative, q, n, self.kind.name)
-            else:
-                C = np.einsum("pij,pkj->pik", _B(p.time_derivative, q, n), _B(p.gauge, q, n))
+            C = symbol(self.kind, p.gauge, p.time_derivative, q, n)
             worst = np.minimum(worst, min_real_eig(C))
         worst = np.where(keep, worst / np.maximum(q2, 1e-300), np.inf)
         if worst.size:
@@ -163,20 +141,11 @@ class SymbolCheck:
 
 def set_state_rate(problem):
     """Set problem.ydot to the semi-discrete rate at the state: V = -lambda grad_L2 E and
-    qdot from F_q (mu's rate does not enter F)."""
-    from forms.flow import split_state
-    from gauges import vector as vg
+    qdot from F_q (forms.system.state_rate_form; mu's rate does not enter F)."""
     p = problem
     p.energy_law()  # computes p.V
-    geo = p.geo
-    u, q, mu = split_state(p.y, p.flow.blocks)
-    r = ufl.TestFunction(p.Vc)
-    rhs = -p.lam * mu
-    conv = vg.convective_term(p.time_derivative, geo, q, p.V)
-    if conv is not None:
-        rhs = rhs + conv
-    qdot = fem.Function(p.Vc)
-    p._mass_solve(compat.compile_form(ufl.inner(rhs, r) * geo.dA), qdot)
+    qdot = fem.Function(p.Vf)
+    p.mass_f.solve(compat.compile_form(state_rate_form(p.flow, p.V, p.Vf, p.lam)), qdot)
     ydot = np.zeros_like(p.ydot.x.array)
     ydot[p.maps["u"]] = p.V.x.array
     ydot[p.maps["q"]] = qdot.x.array
@@ -196,10 +165,9 @@ def spectral_abscissa(problem, max_dofs: int = 6000) -> float:
     if n > max_dofs:
         raise ValueError(f"{n} dofs: too large for a dense eigenvalue problem")
     set_state_rate(p)
-    dy = ufl.TrialFunction(p.W)
     mats = []
-    for target in (p.y, p.ydot):
-        A = fem_petsc.assemble_matrix(compat.compile_form(ufl.derivative(p.flow.F, target, dy)))
+    for a in linearization(p.flow.F, p.y, p.ydot, p.W):
+        A = fem_petsc.assemble_matrix(compat.compile_form(a))
         A.assemble()
         mats.append(A.convert("dense").getDenseArray().copy())
     w = scipy.linalg.eig(-mats[0], mats[1], right=False)
@@ -217,4 +185,4 @@ def local_growth_order(sigmas, hs) -> float:
 
 
 __all__ = ["SymbolCheck", "set_state_rate", "spectral_abscissa", "local_growth_order",
-           "MPI"]
+           "symbol", "tensor_symbol", "min_real_eig"]

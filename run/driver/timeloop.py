@@ -1,11 +1,25 @@
-"""The time loop of a run (mixed into run.evolve.Run): take a TS step (run.stepper), run the
-per-step checks (run.checks), log the accepted step (energy.csv) and write snapshots; and the
-energy law of the whole run (eq:dissipation) that summary.json reports."""
+"""The time loop of a run: take a TS step (run.solvers.stepper), measure the new state and run
+the per-step checks (run.driver.checks), log the accepted step (energy.csv) and write the
+snapshots, landing exactly on their times."""
 from __future__ import annotations
 
 import time
 
-from run.driver import checks
+from run.driver import checks as checks_mod
+from run.driver.checks import RETRY, Step
+
+BASE_COLUMNS = ["t", "dt", "energy", "dissipation", "rate_predicted", "rate_measured",
+                "rate_predicted_step", "gauge_rate"]
+TAIL_COLUMNS = ["newton_iterations", "rejected_steps", "orientation_min"]
+
+
+def columns(problem) -> list[str]:
+    """energy.csv's columns for a problem: the energy law, one E_<term> per energy term and
+    constraint, the step's counters, and what the problem measures besides."""
+    return (BASE_COLUMNS + [f"E_{t.name}" for t in problem.energy]
+            + [f"E_{c.name}" for c in problem.constraints] + TAIL_COLUMNS
+            + (["tangency_rate"] if problem.has_tangency_rate else [])
+            + list(problem.geometry_measures()))
 
 
 def landing_step(dt_try: float, remaining: float) -> float:
@@ -19,8 +33,26 @@ def landing_step(dt_try: float, remaining: float) -> float:
 
 
 class TimeLoop:
-    """Needs of the host (Run): scene, problem, stepper, log, snapshots, state_checks,
-    energy_checks, diagnosis, echo, wall, _sync, _warn, _unused_options."""
+    """Steps one problem from t = 0 to time.t_end.
+
+    ``scene``: the run's Scene (its [time] and [output] settings), ``problem``, ``stepper``,
+    ``log`` (EnergyLog), ``snapshots`` (run.output.snapshots) and ``diagnosis`` are the run's;
+    ``sync()`` is called at every step boundary (it raises to stop every rank together),
+    ``echo`` prints progress, ``warn`` records a warning. ``t``, ``E0``,
+    ``energy_rejections`` and ``elapsed`` (the wall time of the stepping, once it is done)
+    tell how far it got."""
+
+    def __init__(self, scene, problem, stepper, log, snapshots, diagnosis, sync, echo, warn):
+        self.scene, self.problem, self.stepper = scene, problem, stepper
+        self.log, self.snapshots, self.diagnosis = log, snapshots, diagnosis
+        self.sync, self.echo, self.warn = sync, echo, warn
+        self.eps = 1e-12 * scene.time.t_end
+        self.state_checks = checks_mod.state_checks(scene, problem, diagnosis, self.eps)
+        self.energy_checks = checks_mod.energy_checks(scene, stepper.matrix_free)
+        self.t = 0.0
+        self.E0 = None
+        self.energy_rejections = 0
+        self.elapsed: float | None = None
 
     def _row(self, t, dt, E, law, prev, newton, rejected, omin):
         row = {"t": t, "dt": dt, "energy": E["energy"], "dissipation": law["dissipation"],
@@ -39,23 +71,22 @@ class TimeLoop:
 
     def _accept(self, row):
         self.log.add(row)
-        self.last_row = row
         self.stepper.remember()
 
-    def _loop(self):
-        sc, p, st = self.scene, self.problem, self.stepper
-        tm, outp = sc.time, sc.output
-        t_end, eps = tm.t_end, self.eps
-        snaps = sorted(set(float(x) for x in outp.times))
-        ts = st.ts
+    def _start(self, snaps: list) -> dict:
+        """The initial row, the checks that look at the initial state, the t = 0 snapshot,
+        the first step."""
+        p, tm = self.problem, self.scene.time
         E = p.energies()
         law = p.energy_law()
-        self.omin = p.orientation_min()[0]
-        self._accept(self._row(0.0, 0.0, E, law, None, 0, 0, self.omin))
+        start = Step.measured(p, 0.0, 0.0, 0.0)
+        self._accept(self._row(0.0, 0.0, E, law, None, 0, 0, start.orientation[0]))
         for c in self.state_checks:
-            if isinstance(c, checks.WellPosed):
-                c.check(0.0, 0.0, 0.0, 0.0)
-        if snaps and snaps[0] <= eps:
+            if c.at_start:
+                stop = c.check(start)
+                if stop is not None:
+                    raise stop
+        if snaps and snaps[0] <= self.eps:
             self.snapshots.snapshot(0.0, E["energy"])
             snaps.pop(0)
         self.E0 = E["energy"]
@@ -64,7 +95,34 @@ class TimeLoop:
             # the energy changes by at most 1% (very fast initial transients, e.g. cells
             # compressed 10:1, would otherwise be stepped over blindly)
             dt0 = min(tm.dt, max(tm.dt_min, 1e-2 * abs(self.E0 / law["rate_predicted"])))
-            ts.setTimeStep(dt0)
+            self.stepper.ts.setTimeStep(dt0)
+        return law
+
+    def _check_step(self, t, target):
+        """The state checks of the step just taken (raises the first stop)."""
+        step = Step.measured(self.problem, t, self.stepper.ts.getTime(), target)
+        for c in self.state_checks:
+            stop = c.check(step)
+            if stop is not None:
+                raise stop
+        return step
+
+    def _energy_verdict(self, E_new, dt, t):
+        prev = self.log.last["energy"]
+        for c in self.energy_checks:
+            verdict = c.check(E_new, prev, self.E0, dt, t)
+            if verdict is not None:
+                return verdict
+        return None
+
+    def run(self):
+        """Step to t_end (raises the RunStopped of a check, a signal or a failed write)."""
+        sc, p, st = self.scene, self.problem, self.stepper
+        tm, outp = sc.time, sc.output
+        t_end, eps = tm.t_end, self.eps
+        snaps = sorted(set(float(x) for x in outp.times))
+        ts = st.ts
+        self._start(snaps)
         t_loop = time.perf_counter()
         last_print = -1e9
         nsteps = 0
@@ -72,7 +130,7 @@ class TimeLoop:
         nominal = tm.dt  # the prescribed step when adaptivity is off
         t = 0.0
         while t < t_end - eps:
-            self._sync()
+            self.sync()
             dt_try = ts.getTimeStep() if tm.adaptive else nominal
             dt_try = min(dt_try, tm.dt_max)
             target = snaps[0] if snaps else t_end
@@ -81,28 +139,30 @@ class TimeLoop:
             folded_before = st.tangled_iterates
             reason = st.step(t)
             if reason < 0:
-                self._sync()   # a signal fails the step on purpose: stop for it, not "diverged"
-                self.diagnosis.failed_step(reason, t, dt_try, st.tangled_iterates > folded_before)
-            t_new = ts.getTime()
-            dt = t_new - t
-            for c in self.state_checks:
-                c.check(t, t_new, dt, target)
+                self.sync()   # a signal fails the step on purpose: stop for it, not "diverged"
+                raise self.diagnosis.failed_step(reason, t, ts.getTimeStep(),
+                                                 st.tangled_iterates > folded_before)
+            step = self._check_step(t, target)
+            dt = step.dt
             E_new = p.energies()
-            if any(c.check(E_new["energy"], dt) == checks.RETRY for c in self.energy_checks):
+            verdict = self._energy_verdict(E_new["energy"], dt, t)
+            if verdict == RETRY:
                 ts.rollBack()
                 st.restore()
                 self.energy_rejections += 1
                 nominal = dt / 2
                 ts.setTimeStep(dt / 2)
                 continue
+            if verdict is not None:
+                raise verdict
             c = st.counters()
             law = p.energy_law()
-            row = self._row(t_new, dt, E_new, law, self.last_row,
+            row = self._row(step.t_new, dt, E_new, law, self.log.last,
                             c["newton_iterations"] - prev_newton,
-                            c["rejected_steps"] - prev_rej, self.omin)
+                            c["rejected_steps"] - prev_rej, step.orientation[0])
             prev_newton, prev_rej = c["newton_iterations"], c["rejected_steps"]
             self._accept(row)
-            t = self.t = t_new
+            t = self.t = step.t_new
             nsteps += 1
             if nsteps == 1:
                 self._unused_options()
@@ -116,29 +176,19 @@ class TimeLoop:
                           f"dE/dt={row['rate_measured']:<11.4g} pred={law['rate_predicted']:<11.4g}"
                           f" steps={nsteps} newton={c['newton_iterations']} "
                           f"wall={now - t_loop:.1f}s")
-        self.wall["time_stepping"] = time.perf_counter() - t_loop
-        self._sync()
-        law = self.energy_law_check()
+        self.elapsed = time.perf_counter() - t_loop
+        self.sync()
+        law = self.log.energy_law()
         if law["energy_balance_error"] > 0.05:
-            msg = (f"the energy law holds only to {100 * law['energy_balance_error']:.0f}% over "
-                   "the run (E(end) - E(0) against the integrated predicted rate): the steps are "
-                   "too large for the dynamics; the result is not accurate in time (use "
-                   "time.adaptive = true or smaller steps)")
-            self._warn(msg)
+            self.warn(f"the energy law holds only to {100 * law['energy_balance_error']:.0f}% "
+                      "over the run (E(end) - E(0) against the integrated predicted rate): the "
+                      "steps are too large for the dynamics; the result is not accurate in "
+                      "time (use time.adaptive = true or smaller steps)")
 
-    def energy_law_check(self) -> dict:
-        """How well the run satisfies its energy law (eq:dissipation):
-        worst_rate_mismatch = max_n |rate_measured - rate_predicted_step| / max |rate|, and
-        energy_balance_error = |E_end - E_0 - sum_n tau_n rate_predicted_step| / E_ref with
-        E_ref = max(|E_0|, |E_end|, |E_end - E_0|) (energies with Landau terms are negative and
-        may pass through 0, where |E_0| alone would be no scale)."""
-        rows = self.log.rows if self.log else []
-        if len(rows) < 2:
-            return {"worst_rate_mismatch": 0.0, "energy_balance_error": 0.0}
-        scale = max(abs(r["rate_predicted"]) for r in rows) or 1.0
-        worst = max(abs(r["rate_measured"] - r["rate_predicted_step"]) for r in rows[1:])
-        pred = sum(r["dt"] * r["rate_predicted_step"] for r in rows[1:])
-        E0, E1 = rows[0]["energy"], rows[-1]["energy"]
-        E_ref = max(abs(E0), abs(E1), abs(E1 - E0))
-        return {"worst_rate_mismatch": worst / scale,
-                "energy_balance_error": abs(E1 - E0 - pred) / E_ref if E_ref else 0.0}
+    def _unused_options(self):
+        """PETSc options under the prefix that nothing read (typos): said, not ignored."""
+        unused = self.stepper.unused_options()
+        if unused:
+            self.warn(f"PETSc options not used by any solver: {', '.join(unused)} (a typo, or "
+                      "an option of a solver type that is not in use; -gf_ts_view shows the "
+                      "solver)")

@@ -1,5 +1,5 @@
-"""What a run writes: energy.csv (a row per accepted step, flushed as it goes),
-summary.json, and the deformed surface with the field for ParaView (surface.pvd + .vtu).
+"""The file formats of a run's output: CSV rows, markdown tables, JSON, and the deformed
+surface with the field for ParaView (VTK XML .vtu with a .pvd collection).
 
 Output is written by rank 0 only, from data gathered over all ranks. The ParaView files are
 written on a seam-duplicated flat mesh of the reference rectangle whose points are the
@@ -13,8 +13,6 @@ import csv
 import io
 import json
 import math
-import os
-from pathlib import Path
 
 import numpy as np
 
@@ -28,51 +26,6 @@ SUBCELLS = {
     ("triangle", 1): [(0, 1, 2)],
     ("triangle", 2): [(0, 5, 4), (5, 1, 3), (4, 3, 2), (5, 3, 4)],
 }
-
-
-class EnergyLog:
-    """energy.csv, one row per accepted step, each written to disk at once (run.outdir's
-    AppendLog: unbuffered, a row cut short by a full disk is removed again). ``rows`` keeps
-    every row in memory, so the file can be written again if the folder disappears."""
-
-    def __init__(self, folder, columns: list[str], name: str = "energy.csv"):
-        from run.outdir import AppendLog
-        self.columns = columns
-        self.rows: list[dict] = []
-        self.name = name
-        self.file = AppendLog(folder, name)
-        self.written = 0     # rows that are on disk
-        self.file.write(self._line(dict(zip(columns, columns))))
-
-    def _line(self, row: dict) -> str:
-        buf = io.StringIO()
-        csv.DictWriter(buf, fieldnames=self.columns).writerow(
-            {k: _fmt(row.get(k)) for k in self.columns})
-        return buf.getvalue()
-
-    def add(self, row: dict):
-        self.rows.append(row)
-        if self.file.write(self._line(row)):
-            self.written = len(self.rows)
-
-    def text(self) -> str:
-        return self._line(dict(zip(self.columns, self.columns))) + "".join(
-            self._line(r) for r in self.rows)
-
-    def check(self):
-        self.file.check()
-
-    def close(self):
-        self.file.close()
-
-
-def _fmt(v):
-    if v is None:
-        return ""
-    if isinstance(v, float):
-        return repr(v)
-    return v
-
 
 
 def snapshot_energies(summary: dict) -> dict[float, float | None]:
@@ -234,6 +187,22 @@ def pvd_text(entries: list[tuple[float, str]]) -> str:
         lines.append(f'<DataSet timestep="{t!r}" part="0" file="{f}"/>\n')
     lines.append("</Collection>\n</VTKFile>\n")
     return "".join(lines)
+
+
+def csv_line(columns: list[str], row: dict) -> str:
+    """One CSV line of ``row`` in the order of ``columns`` (floats with all their digits,
+    None empty)."""
+    buf = io.StringIO()
+    csv.DictWriter(buf, fieldnames=columns).writerow({k: _fmt(row.get(k)) for k in columns})
+    return buf.getvalue()
+
+
+def _fmt(v):
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return repr(v)
+    return v
 
 
 def pad3(a: np.ndarray) -> np.ndarray:

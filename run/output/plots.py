@@ -110,10 +110,11 @@ def field_plot(path, snapshots: list[dict], size, cells, reduced: bool, title: s
     fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 3.6), squeeze=False)
     Lx, Ly = size
     for ax, snap in zip(axes[0], snapshots):
-        from run.output import fieldview
         Y, u = snap["Y"], snap["u"]
-        q, headless = fieldview.lines(snap)
-        if q is None:      # a scalar field: its values as colour
+        view = snap.get("view")
+        q = view.glyphs if view is not None else None
+        headless = view is not None and view.headless
+        if q is None:      # no field, or a scalar field: its values as colour
             q = np.zeros_like(Y)
         X = Y + u
         order = np.argsort(Y[:, 1]) if reduced else slice(None)
@@ -134,13 +135,13 @@ def field_plot(path, snapshots: list[dict], size, cells, reduced: bool, title: s
             qq = [mtri.LinearTriInterpolator(tri, q[:, k])(y1, y2) for k in range(2)]
         # arrows of length ~ the spacing along the diagonal for |q| = 1
         scale = 0.9 * np.hypot(Lx, Ly) / arrows
-        if "f" in snap:
-            fv = snap["f"][order] if reduced else snap["f"]
+        if view is not None and view.scalar is not None:
+            f = view.scalar
             if reduced:
-                ax.scatter(px, py, c=np.interp(y2, Ys[:, 1], fv, period=Ly), cmap="coolwarm",
-                           s=25, zorder=3)
+                ax.scatter(px, py, c=np.interp(y2, Ys[:, 1], f[order], period=Ly),
+                           cmap="coolwarm", s=25, zorder=3)
             else:
-                ax.tricontourf(X[:, 0], X[:, 1], snap["f"], levels=20, cmap="coolwarm")
+                ax.tricontourf(X[:, 0], X[:, 1], f, levels=20, cmap="coolwarm")
         else:
             heads = {} if not headless else {"headwidth": 0, "headlength": 0,
                                              "headaxislength": 0}
@@ -177,10 +178,9 @@ def surface_plot(path, states: list[dict], title: str = "", max_panels: int = 4,
         states = [states[i] for i in pick]
     n = len(states)
     fig = plt.figure(figsize=(3.6 * n + 1.0, 4.0))
-    from run.output import fieldview
-    field = fieldview.has_field(states[0])
-    label = fieldview.colour(states[0])[1] if field else "mean curvature H"
-    vals = [fieldview.colour(s)[0] if field else s["H"] for s in states]
+    field = "view" in states[0]
+    label = states[0]["view"].label if field else "mean curvature H"
+    vals = [s["view"].colour if field else s["H"] for s in states]
     lo = min(float(np.min(v)) for v in vals)
     hi = max(float(np.max(v)) for v in vals)
     if hi - lo < 1e-12:
@@ -204,7 +204,8 @@ def surface_plot(path, states: list[dict], title: str = "", max_panels: int = 4,
         span = np.ptp(X, axis=0).max()
         front = sub[s["normal"][sub] @ view > 0.15]
         lift = 0.015 * span
-        glyphs, headless = fieldview.lines(s) if field else (None, False)
+        glyphs = s["view"].glyphs if field else None
+        headless = field and s["view"].headless
         if glyphs is not None:
             q = glyphs[front]
             L = 0.07 * span / max(float(np.max(np.linalg.norm(glyphs, axis=1))), 1e-12)

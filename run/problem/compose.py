@@ -50,6 +50,4 @@ def build_problem(scene, comm=MPI.COMM_WORLD, petsc_prefix: str = petsc_options.
     c = scene.constraints
     constraints = [CONSTRAINTS[k](c.stiffness) for k in ("area", "volume") if getattr(c, k)]
     return GradientFlow(surface, model, degree, scene.quadrature_degree, scene.flow.mobility,
-                        petsc_options=scene.petsc_options, prefix=petsc_prefix,
-                        reuse_preconditioner=scene.solver.reuse_preconditioner,
-                        constraints=constraints)
+                        prefix=petsc_prefix, constraints=constraints)

@@ -1,7 +1,7 @@
-"""What is measured at a state of a gradient flow: the energy terms and constraints, area,
-volume and mesh angles, the semi-discrete velocity and energy law (eq:dissipation,
-eq:dissipation_tensor), the orientation and the ranges, the state checks. A mixin of
-run.problem.GradientFlow."""
+"""What is measured at a state of a gradient flow: the energy terms and the constraints'
+penalties, area, volume and mesh angles, the rates of the semi-discrete energy law
+(eq:dissipation, eq:dissipation_tensor), the oriented area ratio, finiteness and ranges.
+The global constraints' multipliers c_i are refreshed from the state here."""
 from __future__ import annotations
 
 import numpy as np
@@ -10,19 +10,32 @@ from dolfinx import fem
 
 from forms.constraints import reduced_volume
 from run.process import compat
-from run.process.errors import RunStopped
 
 
 class Measurements:
-    """Measurements of GradientFlow at its current state."""
+    """``compiled``: the compiled measurement forms of forms.system.ProblemForms
+    (energy_terms, Q, area, volume, rates) and its expressions (orientation, vertices) or
+    None; ``constraints`` with their multiplier Constants ``c``; ``state``: the StateBlocks."""
 
-    # -- measurements at the current state -----------------------------------------------------
-    def _scalar(self, a) -> float:
+    def __init__(self, comm, state, compiled: dict, constraints, c, surface, mesh):
+        self.comm, self.state = comm, state
+        self.E_terms = compiled["energy_terms"]
+        self.Q = compiled["Q"]
+        self.area_form, self.volume_form = compiled["area"], compiled["volume"]
+        self.rates = compiled["rates"]
+        self.orientation_expr = compiled["orientation"]
+        self.vertices_expr = compiled["vertices"]
+        self.constraints, self.c = constraints, c
+        self.surface, self.mesh = surface, mesh
+
+    def scalar(self, a) -> float:
+        """A compiled scalar form, summed over the ranks."""
         return self.comm.allreduce(fem.assemble_scalar(a), op=MPI.SUM)
 
+    # -- energies and constraints --------------------------------------------------------------
     def quantities(self) -> list[float]:
         """The constrained quantities Q_i at the state."""
-        return [self._scalar(Q) for Q in self._Q]
+        return [self.scalar(Q) for Q in self.Q]
 
     def update_constraints(self):
         """c_i = k_i (Q_i - Q0_i)/Q0_i at the state (before assembling F or J)."""
@@ -37,27 +50,28 @@ class Measurements:
         """Q0 and the penalty moduli from the initial state (forms.constraints)."""
         if not self.constraints:
             return
-        E_ref = sum(self._scalar(a) for a in self._E_terms.values())
+        E_ref = sum(self.scalar(a) for a in self.E_terms.values())
         for cst, Q in zip(self.constraints, self.quantities()):
             cst.calibrate(Q, E_ref)
 
     def energies(self) -> dict:
-        out = {k: self._scalar(a) for k, a in self._E_terms.items()}
+        out = {k: self.scalar(a) for k, a in self.E_terms.items()}
         for cst, Q in zip(self.constraints, self.quantities()):
             out[cst.name] = cst.value(Q)
         out["energy"] = sum(out.values())
         return out
 
+    # -- the surface ---------------------------------------------------------------------------
     def geometry_measures(self) -> dict:
         """Area, enclosed volume, reduced volume, constraint multipliers and drifts, and the
         smallest mesh angle (curved surfaces; empty on flat ones)."""
         out = {}
-        if self._area is None:
+        if self.area_form is None:
             return out
-        A = self._scalar(self._area)
+        A = self.scalar(self.area_form)
         out["area"] = A
-        if self._volume is not None:
-            Vol = self._scalar(self._volume)
+        if self.volume_form is not None:
+            Vol = self.scalar(self.volume_form)
             out["volume"] = Vol
             out["reduced_volume"] = reduced_volume(A, Vol) if A > 0 else float("nan")
         for cst, Q in zip(self.constraints, self.quantities()):
@@ -69,8 +83,9 @@ class Measurements:
     def min_angle(self, where: bool = False):
         """Smallest interior angle (degrees) of the current mesh's vertex triangles; with
         ``where``, also the reference position (x, y, z) of that triangle's first node."""
-        x = np.asarray(compat.eval_expression(self._vertices, self.mesh, self._cells))
-        x = x.reshape(len(self._cells), 3, 3)
+        cells = self.state.cells
+        x = np.asarray(compat.eval_expression(self.vertices_expr, self.mesh, cells))
+        x = x.reshape(len(cells), 3, 3)
         worst, at = 180.0, (np.nan, np.nan, np.nan)
         if len(x):
             ang = []
@@ -88,61 +103,41 @@ class Measurements:
         best = self.comm.allreduce((worst, self.comm.rank), op=MPI.MIN)
         return best[0], self.comm.bcast(at, root=best[1])
 
-    def velocity(self):
-        """V = -lambda grad_L2 E at the state (a mass solve in the flow's metric)."""
-        if self.V is None:
-            return None
-        self.update_constraints()
-        if self._MVmat is not None:
-            self._mass_solve(self._L_V, self.V, self._forms["mass_V"], self._MVmat)
-        else:
-            self._mass_solve(self._L_V, self.V)
-        if self.ndot is not None:
-            self._mass_solve(self._forms["rhs_ndot"], self.ndot)
-        return self.V
-
-    def energy_law(self) -> dict:
-        """Semi-discrete energy law at the state (eq:dissipation):
-        dissipation = <V, V>_M/lambda + lambda ||P_h mu||^2 and
-        rate_predicted = -dissipation + <mu, (Phi - Psi)[V] q> + tangency defect,
-        with V = -lambda dE/dX."""
-        self.velocity()
-        lam = self.mobility_value
-        V2 = self._scalar(self._rates["V2"]) if "V2" in self._rates else 0.0
-        mu2 = self._scalar(self._rates["mu2"]) if "mu2" in self._rates else 0.0
-        extra = self._scalar(self._rates["extra"]) if "extra" in self._rates else 0.0
-        tang = self._scalar(self._rates["tangency"]) if "tangency" in self._rates else 0.0
-        diss = V2 / lam + lam * mu2
-        out = {"dissipation": diss, "gauge_rate": extra, "rate_predicted": -diss + extra + tang}
-        if "tangency" in self._rates:
-            out["tangency_rate"] = tang
-        return out
-
     def orientation_min(self):
         """(min over local quadrature points of the oriented area ratio, where) globally."""
-        if self._orient is None:
-            return (1.0, tuple(np.full(self.m, np.nan)))
-        vals = compat.eval_expression(self._orient, self.mesh, self._cells)
-        vals = np.asarray(vals).reshape(len(self._cells), -1)
+        m = self.state.m
+        if self.orientation_expr is None:
+            return (1.0, tuple(np.full(m, np.nan)))
+        cells = self.state.cells
+        vals = compat.eval_expression(self.orientation_expr, self.mesh, cells)
+        vals = np.asarray(vals).reshape(len(cells), -1)
         if vals.size:
             c = int(np.argmin(vals.min(axis=1)))
             local = (float(vals[c].min()), tuple(self.surface.Y0[c]))
         else:
-            local = (np.inf, tuple(np.full(self.m, np.nan)))
-        allv = self.comm.allgather(local)
-        return min(allv, key=lambda p: p[0])
+            local = (np.inf, tuple(np.full(m, np.nan)))
+        return min(self.comm.allgather(local), key=lambda p: p[0])
 
+    # -- the energy law ------------------------------------------------------------------------
+    def law_rates(self) -> dict:
+        """V2 = <V, V>_M, mu2 = ||P_h mu||^2, extra = <mu, (Phi - Psi)[V] q>, tangency (the
+        normal defect's rate) at the state whose V and ndot were solved for; 0 where the
+        model has no such part."""
+        return {k: self.scalar(self.rates[k]) if k in self.rates else 0.0
+                for k in ("V2", "mu2", "extra", "tangency")}
+
+    # -- the state ------------------------------------------------------------------------------
     def ranges(self) -> dict:
         """Global [min, max] of the displacement components f^i and of |q|."""
-        out = {}
-        if "u" in self.names:
-            u = self.block("u")
-            for i in range(self.m):
+        st, out = self.state, {}
+        if st.has("u"):
+            u = st.block("u")
+            for i in range(st.m):
                 lo = self.comm.allreduce(float(u[:, i].min(initial=np.inf)), op=MPI.MIN)
                 hi = self.comm.allreduce(float(u[:, i].max(initial=-np.inf)), op=MPI.MAX)
                 out[f"f{i + 1}_range"] = [lo, hi]
-        if "q" in self.names:
-            qc = self.field_cartesian("q")
+        if st.has("q"):
+            qc = st.field_cartesian("q")
             ql = np.sqrt(np.sum(qc.reshape(len(qc), -1) ** 2, axis=1))
             out["q_length_range"] = [
                 self.comm.allreduce(float(ql.min(initial=np.inf)), op=MPI.MIN),
@@ -150,31 +145,5 @@ class Measurements:
         return out
 
     def finite(self) -> bool:
-        ok = bool(np.all(np.isfinite(self.y.x.array)))
+        ok = bool(np.all(np.isfinite(self.state.y.x.array)))
         return self.comm.allreduce(ok, op=MPI.LAND)
-
-    def check_state(self, t: float, tangle_tol: float):
-        """Raise RunStopped if the state is not finite or (nearly) folded; returns the
-        smallest oriented area ratio."""
-        if not self.finite():
-            raise RunStopped("nan", f"the state contains NaN/inf at t={t:.6g}; the last "
-                             "finite state is kept in the output", t)
-        omin, where = self.orientation_min()
-        if omin <= tangle_tol:
-            at = ", ".join(f"{w:.3g}" for w in where)
-            coords = "(y1, y2)" if len(where) == 2 else "(x, y, z)"
-            if "q" in self.names:
-                why = ("the total-Lagrangian mesh tangles here (physical material folding of "
-                       "this gauge/time-derivative model, see README)")
-            else:
-                # no field: a geometric flow that shrinks the surface (MCF near extinction)
-                # or compresses its parameterization
-                why = (f"the surface has shrunk or its cells are compressed {1 / omin:.0f}:1 "
-                       "here (a geometric flow near extinction, or tangential compression "
-                       "of the mesh); lower output.tangle_tol to go further")
-            raise RunStopped(
-                "tangled",
-                f"the surface parameterization {'folds' if 'q' in self.names else 'degenerates'}"
-                f" at t={t:.6g}: the oriented area ratio det(dX/dY) reached {omin:.3g} <= "
-                f"{tangle_tol:g} near {coords}=({at}); " + why, t)
-        return omin

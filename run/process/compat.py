@@ -111,6 +111,15 @@ def compile_form(a, jit_options: dict | None = None):
         return fem.form(a, jit_options=jit)
 
 
+def quadrature_points(mesh, degree: int) -> np.ndarray:
+    """basix's quadrature points of the mesh's reference cell (the same call on both
+    versions), for fem.Expression at quadrature points."""
+    import basix
+    cell = {1: basix.CellType.interval, 2: basix.CellType.triangle}[mesh.topology.dim]
+    pts, _ = basix.make_quadrature(cell, degree)
+    return pts
+
+
 def geometry_dofmap(mesh) -> np.ndarray:
     """(num_cells_local + ghosts, nodes_per_cell) array of geometry node indices."""
     dm = mesh.geometry.dofmap

@@ -255,7 +255,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                       "the normal only, Nitschke-Reuther-Voigt 2020), none (fixed surface)",
                       _one_of(list(MOTIONS))),
         "check_well_posed": Key(bool, True, "stop an inconsistent pair whose linearized flow is "
-                                "ill-posed at the current state (see run/stability.py)"),
+                                "ill-posed at the current state (see run/driver/stability.py)"),
     },
     "constraints": {
         "area": Key(bool, False, "keep the total area (penalty; drift reported)"),
@@ -292,7 +292,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                     "Newton iterations (and after failures or large step "
                                     "changes); 1: plain LU every iteration; 0: automatic (1 "
                                     "in 1D, 5 in 2D)", _count(0, 1000)),
-        "linear": Key(str, "auto", "the linear solver of the Newton steps (run/linear.py): "
+        "linear": Key(str, "auto", "the linear solver of the Newton steps (run/solvers/linear.py): "
                       "\"lu\" (GMRES + reused MUMPS LU; plain LU in 1D), \"lu-blr\" (the same "
                       "with MUMPS's block-low-rank compression, cheaper from 1e5 unknowns) or "
                       "\"fieldsplit-amg\" "

@@ -11,7 +11,7 @@ going on.
 A Newton iterate that folds the surface (negative oriented area) is turned into a failed
 nonlinear solve (NaN residual), so PETSc retries with a smaller step instead of converging to
 a folded surface: sqrt(det g) cannot see the fold by itself. A stop request (a signal, see
-run.signals) is turned into failed solves the same way, so that every rank leaves the step
+run.process.signals) is turned into failed solves the same way, so that every rank leaves the step
 at the same point and the run can stop cleanly between steps.
 """
 from __future__ import annotations
@@ -25,133 +25,59 @@ import dolfinx.fem.petsc as fem_petsc
 from run.process import compat
 from run.process import petsc_options
 from run.process import signals
-from run.solvers.linear import DIFFERENTIAL
 from run.process.errors import InputError, RunStopped
-
-
-#: matrix-free operator: rebuild the preconditioner after a linear solve with more iterations
-MF_REBUILD_ITERATIONS = 15
-#: assembled operator with a reused factorization: rebuild it after a linear solve with more
-#: (a fresh LU needs 1-5)
-LU_REBUILD_ITERATIONS = 20
-
-
-class _RankOne:
-    """MatPython context: A x + sum_i c_i b_i (b_i . x), the Jacobian of a residual with
-    global penalty terms c(Q) dQ/dX (forms.constraints) whose dense rank-one parts are not
-    assembled; the assembled A preconditions it (GMRES needs a couple more iterations)."""
-
-    def __init__(self, A):
-        self.A = A
-        self.vecs, self.coefs = [], []
-
-    def mult(self, mat, x, y):
-        self.A.mult(x, y)
-        for b, c in zip(self.vecs, self.coefs):
-            y.axpy(c * b.dot(x), b)
+from run.solvers.jacobian import RankOne, Refresh
+from run.solvers.linear import DIFFERENTIAL
+from run.solvers.options import stepper_options
 
 
 class TimeStepper:
-    """PETSc TS on the residual and Jacobian of a GradientFlow."""
+    """PETSc TS on the residual and Jacobian of a GradientFlow (run.problem): ``scheme``
+    (run.solvers.schemes), the first step ``dt``, adaptivity with its tolerances and step
+    bounds, ``matrix_free`` (GMRES on finite differences of the residual, preconditioned by
+    the reused assembled Jacobian), ``error_control`` (time.error_control), the ``linear``
+    solver (run.solvers.linear), ``reuse`` Newton iterations between preconditioner builds
+    (run.solvers.jacobian.reuse_interval; None: its default) and the scene's [petsc] table."""
 
     def __init__(self, problem, scheme, dt: float, adaptive: bool, rtol: float, atol: float,
                  dt_min: float, dt_max: float, matrix_free: bool = False,
-                 error_control: str = "all", linear=None):
+                 error_control: str = "all", linear=None, reuse: int | None = None,
+                 petsc_table: dict | None = None):
         self.p = p = problem
-        # GMRES on finite differences of the residual, preconditioned by the reused LU of an
-        # assembled Jacobian: on closed surfaces a Jacobian costs ~250 residuals (0.5 s
-        # against 2 ms on the FO-Helfrich sphere at 642 vertices), GMRES needs a handful
-        # (an inexact compiled Jacobian, the geometry-frozen preconditioner, is only ever a
-        # preconditioner: the Newton operator is then matrix-free)
-        self.matrix_free = (bool(matrix_free) and p.reuse > 1) or not p.exact_jacobian
+        self.reuse = reuse or (1 if p.surface.tdim == 1 else 5)
+        self.petsc_table = dict(petsc_table or {})
+        # on closed surfaces a Jacobian costs hundreds of residuals and GMRES needs a handful;
+        # an inexact compiled Jacobian (the geometry-frozen preconditioner) is only ever a
+        # preconditioner: the Newton operator is then matrix-free
+        self.matrix_free = (bool(matrix_free) and self.reuse > 1) or not p.exact_jacobian
         self.prefix = p.prefix
-        self.reuse = p.reuse
-        self._since, self._failures_seen, self._built_shift = 0, 0, None
-        self.preconditioner_builds = 0
+        self.refresh = Refresh(self.reuse, self.matrix_free)
         self.tangled_iterates = 0
         self.timings = {"assemble_F": 0.0, "assemble_J": 0.0}
-        self._Fvec = fem_petsc.create_vector(p._F)
-        self._Jmat = p.create_jacobian()
+        self.F_vec = fem_petsc.create_vector(p.F)
+        self.J_mat = p.create_jacobian()
+        # the reused (or geometry-frozen) preconditioner: the Jacobian's sparsity, own values
+        self.P_mat = p.create_jacobian() if self.reuse > 1 or self.matrix_free else None
         self._good = None
-
-        ts = PETSc.TS().create(p.comm)
-        ts.setOptionsPrefix(self.prefix)
-        defaults = dict(petsc_options.DEFAULT_PETSC)
-        solver = petsc_options.lu_solver_type()
-        self.rank_one = None
-        if p.constraints and not self.matrix_free:
-            # (the matrix-free operator differences the whole residual, constraints included)
-            self._dQ = [compat.compile_form(dQ) for dQ in p.dQ_forms]
-            self.rank_one = _RankOne(self._Jmat)
-            self.rank_one.vecs = [fem_petsc.create_vector(f) for f in self._dQ]
-        if self.reuse == 1 and self.rank_one is None:
-            defaults["ksp_type"] = "preonly"
-        # solver.linear (run.linear): the preset's options over these defaults
-        preset = linear.options(p) if linear is not None else {}
-        defaults.update(preset)
-        if p.constraints:
-            # a stiff penalty dominates the residual norm: the first Newton step raises it on
-            # its way to the solution, and backtracking on that norm crawls (16 damped
-            # iterations instead of 4 on sphere_fo_helfrich); full Newton steps, and the time
-            # step control retries with a smaller step if Newton fails
-            defaults["snes_linesearch_type"] = "basic"
-        persistent = {}
-        chosen_pc = petsc_options.command_line_options().get(
-            self.prefix + "pc_type", p.petsc_options.get("pc_type", preset.get("pc_type", "lu")))
-        if solver and chosen_pc in ("lu", "cholesky"):
-            defaults["pc_factor_mat_solver_type"] = solver
-            if solver == "mumps":
-                # MUMPS sizes its workspace from the analysis; numerical pivoting on the
-                # compressed cells of a fine 1D mesh (a Q-tensor at 800 P2 cells) needed more
-                # (INFOG(1) = -9) and Newton then failed with DIVERGED_LINEAR_SOLVE: allow
-                # 200 % more than estimated instead of MUMPS's default 20-35 %. The factor
-                # reads it at every factorization, so it stays in the database for the run
-                persistent["mat_mumps_icntl_14"] = 200
-        if self.matrix_free:
-            defaults["snes_mf_operator"] = "true"
-            # Eisenstat-Walker forcing terms: a finite-difference operator is accurate to
-            # ~1e-8 relative, and GMRES asked for 1e-8 broke down near convergence (60 failed
-            # solves on sphere_fo_helfrich; none with EW, 36 s instead of 120 s to t = 0.4)
-            defaults["snes_ksp_ew"] = "true"
-            # with inexact (EW) linear solves a small Newton update does not mean convergence:
-            # judge by the residual only (the vesicle of mesh_file.toml accepted a step whose
-            # energy was 5e-6 too low by the step-norm test, and no later step could follow)
-            defaults["snes_stol"] = 1e-15
-        # the sub-solvers of a fieldsplit preconditioner read their options when it is first
-        # set up, at the first linear solve, and MUMPS reads its controls at every
-        # factorization: those stay in the database for the run
-        for k in [k for k in defaults if k.startswith(("fieldsplit_", "mat_mumps_"))]:
-            persistent[k] = defaults.pop(k)
-        defaults.update(scheme.options)
-        defaults["ts_adapt_type"] = "basic" if adaptive else "none"
-        defaults["ts_adapt_dt_min"] = dt_min
-        defaults["ts_adapt_dt_max"] = dt_max
+        # (the matrix-free operator differences the whole residual, constraints included)
+        self.rank_one = RankOne(self.J_mat, [compat.compile_form(dQ) for dQ in p.dQ_forms]) \
+            if p.constraints and not self.matrix_free else None
+        defaults, persistent = stepper_options(
+            p, scheme, adaptive, dt_min, dt_max, linear, self.matrix_free,
+            plain_lu=self.reuse == 1 and self.rank_one is None, petsc_table=self.petsc_table)
         names = petsc_options.set_defaults(self.prefix, defaults)
         # the scene's [petsc] table (wins over our defaults) stays in the database until the
         # first step, so that unused_options() can tell which of its entries nothing read
-        self._scene_names = petsc_options.set_defaults(self.prefix, p.petsc_options)
+        self._scene_names = petsc_options.set_defaults(self.prefix, self.petsc_table)
         names = [n for n in names if n not in self._scene_names]
         self._persistent_names = petsc_options.set_defaults(self.prefix, persistent,
-                                                            p.petsc_options)
+                                                            self.petsc_table)
+        ts = PETSc.TS().create(p.comm)
+        ts.setOptionsPrefix(self.prefix)
         ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
         ts.setEquationType(PETSc.TS.EquationType.IMPLICIT)
-        ts.setIFunction(self._ifunction, self._Fvec)
-        if self.reuse > 1:
-            self._Pmat = p.create_jacobian()   # same sparsity, own values
-        if self.matrix_free:
-            # -snes_mf_operator: J v ~ (F(x + h v) - F(x)) / h of the SNES function (TS's
-            # shifted residual, constraints included); P is ours
-            ts.setIJacobian(self._ijacobian, self._Pmat, self._Pmat)
-        elif self.rank_one is not None:
-            self._shell = PETSc.Mat().createPython(self._Jmat.getSizes(), comm=p.comm)
-            self._shell.setPythonContext(self.rank_one)
-            self._shell.setUp()
-            ts.setIJacobian(self._ijacobian, self._shell,
-                            self._Pmat if self.reuse > 1 else self._Jmat)
-        elif self.reuse > 1:
-            ts.setIJacobian(self._ijacobian, self._Jmat, self._Pmat)
-        else:
-            ts.setIJacobian(self._ijacobian, self._Jmat, self._Jmat)
+        ts.setIFunction(self._ifunction, self.F_vec)
+        ts.setIJacobian(self._ijacobian, *self._operators())
         ts.setTime(0.0)
         ts.setTimeStep(dt)
         ts.setMaxTime(1e300)
@@ -168,7 +94,7 @@ class TimeStepper:
             self.release_options()
             given = {k: v for k, v in petsc_options.command_line_options().items()
                      if k.startswith(self.prefix)}
-            given.update({self.prefix + k: v for k, v in p.petsc_options.items()})
+            given.update({self.prefix + k: v for k, v in self.petsc_table.items()})
             raise InputError(
                 f"PETSc rejects the solver options ({petsc_options.blame(e, given)}): "
                 f"{petsc_options.error_message(e)}; check the -{self.prefix}... options or the "
@@ -176,6 +102,22 @@ class TimeStepper:
         finally:
             petsc_options.clear(names)
         self.ts = ts
+
+    def _operators(self):
+        """(J, P) of the Newton steps: the MFFD operator (PETSc's, from -snes_mf_operator)
+        with our P; the rank-one shell around the assembled Jacobian; the Jacobian with a
+        reused P; or the Jacobian alone."""
+        P = self.P_mat if self.P_mat is not None else self.J_mat
+        if self.matrix_free:
+            # -snes_mf_operator: J v ~ (F(x + h v) - F(x)) / h of the SNES function (TS's
+            # shifted residual, constraints included); P is ours
+            return self.P_mat, self.P_mat
+        if self.rank_one is not None:
+            self.shell = PETSc.Mat().createPython(self.J_mat.getSizes(), comm=self.p.comm)
+            self.shell.setPythonContext(self.rank_one)
+            self.shell.setUp()
+            return self.shell, P
+        return self.J_mat, P
 
     def _set_tolerances(self, ts, rtol: float, atol: float, error_control: str):
         """time.error_control: which blocks the local error estimate measures.
@@ -240,7 +182,7 @@ class TimeStepper:
         self.p.update_constraints()
         with F.localForm() as f:
             f.set(0.0)
-        fem_petsc.assemble_vector(F, self.p._F)
+        fem_petsc.assemble_vector(F, self.p.F)
         F.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         self.timings["assemble_F"] += time.perf_counter() - t0
 
@@ -252,61 +194,23 @@ class TimeStepper:
         if self.matrix_free:
             if J != P:
                 J.assemble()   # MFFD: takes the current state as its base point
-            if self._refresh_preconditioner(ts, shift):
+            if self.refresh(ts, shift):
                 self.p.assemble_jacobian(P)
             self.timings["assemble_J"] += time.perf_counter() - t0
             return True
-        A = self._Jmat
+        A = self.J_mat
         self.p.assemble_jacobian(A)
         if self.rank_one is not None:
-            self._rank_one_update()
+            self.rank_one.update(self.p.mobility_value, self.p.constraints)
             J.assemble()   # (the shell: bumps its state so that the solver sees the new A)
             if P == A:
                 return True
-        if P != A and self._refresh_preconditioner(ts, shift):
+        if P != A and self.refresh(ts, shift):
             # re-assembling bumps P's state, so PETSc refactors it; otherwise the factorization
             # of the old P is reused as the preconditioner of GMRES on the exact Jacobian J
             self.p.assemble_jacobian(P)
         self.timings["assemble_J"] += time.perf_counter() - t0
         return True
-
-    def _rank_one_update(self):
-        """b_i = dQ_i/du assembled, c_i = lambda k_i / Q0_i (see _RankOne)."""
-        lam = self.p.mobility_value
-        ro = self.rank_one
-        ro.coefs = [lam * cst.modulus / cst.target for cst in self.p.constraints]
-        for b, form in zip(ro.vecs, self._dQ):
-            with b.localForm() as loc:
-                loc.set(0.0)
-            fem_petsc.assemble_vector(b, form)
-            b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-
-    def _refresh_preconditioner(self, ts, shift) -> bool:
-        """Rebuild the reused preconditioner every ``reuse`` Jacobians, after a failed nonlinear
-        solve (a stale factorization that made GMRES fail would make the retries fail too),
-        and when the shift 1/dt changed by more than a factor 2 since it was built."""
-        failures = ts.getSNESFailures()
-        self._since += 1
-        its = ts.getSNES().getKSP().getIterationNumber()   # of the last linear solve
-        if self.matrix_free:
-            # a stale preconditioner costs only GMRES iterations (one residual each): rebuild
-            # when the last linear solve needed many, not on a fixed count
-            stale = (its > MF_REBUILD_ITERATIONS or failures != self._failures_seen
-                     or self._built_shift is None
-                     or not 0.1 <= shift / self._built_shift <= 10.0)
-        else:
-            # ... and when the last linear solve needed many iterations: at large steps the
-            # Jacobian changes within a Newton solve, and a factorization 4 iterations old
-            # cost 95 GMRES iterations per Newton step (100 x 100 cells, dt = 0.1)
-            stale = (self._since >= self.reuse or failures != self._failures_seen
-                     or self._built_shift is None or its > LU_REBUILD_ITERATIONS
-                     or not 0.5 <= shift / self._built_shift <= 2.0)
-        if stale:
-            self._since = 0
-            self._failures_seen = failures
-            self._built_shift = shift
-            self.preconditioner_builds += 1
-        return stale
 
     # -- stepping -----------------------------------------------------------------------------
     def step(self, t: float):
@@ -343,4 +247,4 @@ class TimeStepper:
                 "rejected_steps": ts.getStepRejections(),
                 "failed_nonlinear_solves": ts.getSNESFailures(),
                 "folded_newton_iterates": self.tangled_iterates,
-                "preconditioner_builds": self.preconditioner_builds}
+                "preconditioner_builds": self.refresh.builds}

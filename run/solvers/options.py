@@ -1,0 +1,55 @@
+"""The PETSc options of a time stepper, under the solver's prefix: gaugeflow's defaults for
+the DAE (run.process.petsc_options.DEFAULT_PETSC), the linear solver's preset
+(run.solvers.linear), the time scheme's (run.solvers.schemes), and what the Jacobian's
+structure asks for. The scene's [petsc] table and the command line win over all of them."""
+from __future__ import annotations
+
+from run.process import petsc_options
+
+
+def stepper_options(problem, scheme, adaptive: bool, dt_min: float, dt_max: float, linear,
+                    matrix_free: bool, plain_lu: bool, petsc_table: dict):
+    """(options set for the TS's set-up, options that stay in the database for the run).
+
+    ``plain_lu``: a fresh factorization at every Newton iteration without a rank-one shell
+    (KSP preonly); ``petsc_table``: the scene's [petsc] entries (their pc_type decides
+    whether the factorization options apply)."""
+    defaults = dict(petsc_options.DEFAULT_PETSC)
+    persistent = {}
+    if plain_lu:
+        defaults["ksp_type"] = "preonly"
+    preset = linear.options(problem) if linear is not None else {}
+    defaults.update(preset)
+    if problem.constraints:
+        # a stiff penalty dominates the residual norm: the first Newton step raises it on its
+        # way to the solution, and backtracking on that norm crawls; full Newton steps, and
+        # the time step control retries with a smaller step if Newton fails
+        defaults["snes_linesearch_type"] = "basic"
+    solver = petsc_options.lu_solver_type()
+    chosen_pc = petsc_options.command_line_options().get(
+        problem.prefix + "pc_type", petsc_table.get("pc_type", preset.get("pc_type", "lu")))
+    if solver and chosen_pc in ("lu", "cholesky"):
+        defaults["pc_factor_mat_solver_type"] = solver
+        if solver == "mumps":
+            # MUMPS sizes its workspace from the analysis; numerical pivoting on strongly
+            # compressed cells can need more (INFOG(1) = -9, then DIVERGED_LINEAR_SOLVE):
+            # allow 200 % more than estimated instead of MUMPS's default 20-35 %
+            persistent["mat_mumps_icntl_14"] = 200
+    if matrix_free:
+        defaults["snes_mf_operator"] = "true"
+        # Eisenstat-Walker forcing terms: a finite-difference operator is accurate to ~1e-8
+        # relative, and GMRES asked for 1e-8 breaks down near convergence
+        defaults["snes_ksp_ew"] = "true"
+        # with inexact (EW) linear solves a small Newton update does not mean convergence:
+        # judge by the residual only
+        defaults["snes_stol"] = 1e-15
+    # the sub-solvers of a fieldsplit preconditioner read their options when it is first set
+    # up, at the first linear solve, and MUMPS reads its controls at every factorization:
+    # those stay in the database for the run
+    for k in [k for k in defaults if k.startswith(("fieldsplit_", "mat_mumps_"))]:
+        persistent[k] = defaults.pop(k)
+    defaults.update(scheme.options)
+    defaults["ts_adapt_type"] = "basic" if adaptive else "none"
+    defaults["ts_adapt_dt_min"] = dt_min
+    defaults["ts_adapt_dt_max"] = dt_max
+    return defaults, persistent
