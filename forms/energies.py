@@ -33,6 +33,8 @@ from typing import Iterable
 
 import ufl
 
+from gauges.registry import Registry
+
 
 class EnergyTerm:
     """One additive part of an energy: ``density(geo, q)`` is a UFL scalar per unit area."""
@@ -44,8 +46,9 @@ class EnergyTerm:
     coefficients: tuple = ()    # constructor keywords (numbers), for TERMS and [terms]
     kinds: tuple = ()           # field kinds the term applies to (() : no field, geometric)
 
-    def __init__(self, **coefficients):
-        self.coefficients = coefficients
+    def __init__(self, **values):
+        #: the coefficients' values by name (numbers or dolfinx Constants)
+        self.values = values
 
     def density(self, geo, q):  # pragma: no cover - interface
         raise NotImplementedError
@@ -62,7 +65,7 @@ class EnergyTerm:
         return Energy([self]) + other
 
     def describe(self) -> str:
-        coeffs = ", ".join(f"{k}={_value(v):g}" for k, v in self.coefficients.items())
+        coeffs = ", ".join(f"{k}={_value(v):g}" for k, v in self.values.items())
         return f"{self.name}: {self.formula} ({coeffs})"
 
 
@@ -86,20 +89,20 @@ class Elastic(EnergyTerm):
     name = "elastic"
     formula = "L/2 |nabla q|^2"
     needs = ("field", "normal_field")
-    coefficient = "L"
+    coefficients = ("L",)
+    kinds = ("tensor", "qtensor")
 
     def __init__(self, *value, **named):
         # one coefficient, positional or by its name (L; K for the vector and scalar terms)
-        if len(value) + len(named) != 1 or (named and self.coefficient not in named):
-            raise TypeError(f"{type(self).__name__} takes one coefficient, "
-                            f"{self.coefficient}")
-        L = value[0] if value else named[self.coefficient]
-        super().__init__(**{self.coefficient: L})
+        (c,) = self.coefficients
+        if len(value) + len(named) != 1 or (named and c not in named):
+            raise TypeError(f"{type(self).__name__} takes one coefficient, {c}")
+        L = value[0] if value else named[c]
+        super().__init__(**{c: L})
         self.K = L
 
     def density(self, geo, q):
-        from .fields import of
-        return 0.5 * self.K * of(geo).gradient_norm2(geo, q)
+        return 0.5 * self.K * geo.field_kind.gradient_norm2(geo, q)
 
 
 class FrankOseenElastic(Elastic):
@@ -111,7 +114,8 @@ class FrankOseenElastic(Elastic):
 
     name = "frank_oseen"
     formula = "K/2 |nabla q|^2"
-    coefficient = "K"
+    coefficients = ("K",)
+    kinds = ("vector",)
 
 
 class Gradient(Elastic):
@@ -120,7 +124,8 @@ class Gradient(Elastic):
 
     name = "gradient"
     formula = "K/2 |grad_S f|^2"
-    coefficient = "K"
+    coefficients = ("K",)
+    kinds = ("scalar",)
     needs = ("field",)
 
 
@@ -137,8 +142,7 @@ class SurfaceElastic(Elastic):
     flat = False
 
     def density(self, geo, q):
-        from .fields import of
-        return 0.5 * self.K * of(geo).surface_gradient_norm2(geo, q)
+        return 0.5 * self.K * geo.field_kind.surface_gradient_norm2(geo, q)
 
     def report_forms(self, geo, q) -> dict:
         """E_extrinsic and E_elastic = E - E_extrinsic, so that the reported parts add up to
@@ -164,6 +168,8 @@ class ExtrinsicCurvature(EnergyTerm):
     name = "extrinsic"
     formula = "K/2 |II q|^2"
     needs = ("field", "normal_field")
+    coefficients = ("K",)
+    kinds = ("vector", "tensor", "qtensor")
 
     def __init__(self, K, order: int = 1):
         super().__init__(K=K)
@@ -172,8 +178,7 @@ class ExtrinsicCurvature(EnergyTerm):
             self.formula = "L/2 (|II q|^2 + |q II|^2)"
 
     def density(self, geo, q):
-        from .fields import of
-        return 0.5 * self.K * of(geo).extrinsic_norm2(geo, q)
+        return 0.5 * self.K * geo.field_kind.extrinsic_norm2(geo, q)
 
 
 class DoubleWell(EnergyTerm):
@@ -183,6 +188,8 @@ class DoubleWell(EnergyTerm):
     name = "double_well"
     formula = "omega/4 (|q|^2 - 1)^2"
     needs = ("field", "normal_field")
+    coefficients = ("omega",)
+    kinds = ("vector", "scalar")
 
     def __init__(self, omega, tangential: bool = True):
         super().__init__(omega=omega)
@@ -191,8 +198,7 @@ class DoubleWell(EnergyTerm):
             self.needs = ("field",)
 
     def density(self, geo, q):
-        from .fields import of
-        s = of(geo).norm2(geo, q) - 1.0
+        s = geo.field_kind.norm2(geo, q) - 1.0
         return 0.25 * self.omega * s * s
 
 
@@ -207,14 +213,15 @@ class Landau(EnergyTerm):
     name = "landau"
     formula = "a/2 tr q^2 + c/4 (tr q^2)^2"
     needs = ("field", "normal_field")
+    coefficients = ("a", "c")
+    kinds = ("tensor", "qtensor")
 
     def __init__(self, a, c):
         super().__init__(a=a, c=c)
         self.a, self.c = a, c
 
     def density(self, geo, q):
-        from .fields import of
-        t = of(geo).norm2(geo, q)
+        t = geo.field_kind.norm2(geo, q)
         return 0.5 * self.a * t + 0.25 * self.c * t * t
 
 
@@ -225,6 +232,7 @@ class SurfaceTension(EnergyTerm):
     flat = False
     name = "surface_tension"
     formula = "sigma |S|"
+    coefficients = ("sigma",)
 
     def __init__(self, sigma):
         super().__init__(sigma=sigma)
@@ -249,6 +257,7 @@ class Helfrich(EnergyTerm):
     name = "helfrich"
     formula = "kappa/2 (H - H0)^2"
     needs = ("mean_curvature",)
+    coefficients = ("kappa", "H0")
 
     def __init__(self, kappa, H0=0.0):
         """(H0 = 0: no spontaneous curvature, nothing of it is built)"""
@@ -345,18 +354,8 @@ def make_term(name: str, const=float, **values):
     return cls(**{k: const(v) for k, v in values.items()})
 
 
-from gauges.registry import Registry  # noqa: E402
-
 #: Energy terms by name (the [terms] table of a scene, extension scripts, the Taylor tests).
 TERMS = Registry("energy term")
-for _cls, _coeffs, _kinds in (
-        (FrankOseenElastic, ("K",), ("vector",)),
-        (Elastic, ("L",), ("tensor", "qtensor")),
-        (Gradient, ("K",), ("scalar",)),
-        (Landau, ("a", "c"), ("tensor", "qtensor")),
-        (ExtrinsicCurvature, ("K",), ("vector", "tensor", "qtensor")),
-        (DoubleWell, ("omega",), ("vector", "scalar")),
-        (Helfrich, ("kappa", "H0"), ()),
-        (SurfaceTension, ("sigma",), ())):
-    _cls.coefficients, _cls.kinds = _coeffs, _kinds
+for _cls in (FrankOseenElastic, Elastic, Gradient, Landau, ExtrinsicCurvature, DoubleWell,
+             Helfrich, SurfaceTension):
     TERMS.register(_cls)

@@ -35,6 +35,8 @@ from typing import Sequence
 
 import ufl
 
+from .fields import KINDS
+
 
 @dataclass
 class Chart:
@@ -98,11 +100,11 @@ class SurfaceGeometry:
         tangent space of the *fields* is then its orthogonal complement, P_h = I - n^ n^
         with n^ = n_h/|n_h|, so that they can be differentiated across cells (the cell
         normal jumps between cells; forms.auxiliary). ``field_kind`` is the forms.fields kind
-        the energies read the field as (forms.fields.of; None: vector), ``mean_curvature``
+        the energies read the field as (None: vector), ``mean_curvature``
         the mixed mean-curvature vector H_v of the state (forms.auxiliary; Helfrich reads
         it)."""
         self.mesh = mesh
-        self.field_kind = field_kind
+        self.field_kind = field_kind if field_kind is not None else KINDS["vector"]
         self.mean_curvature = mean_curvature
         self.chart = chart
         self.u = u
@@ -204,9 +206,8 @@ class SurfaceGeometry:
     def n_field(self):
         """n_h, the continuous normal of the fields' tangent space. It is used as it is, not
         normalized: |n_h| = 1 + O(h^2) for the L2 projection of unit normals, and the forms
-        stay polynomial in n_h, which keeps their derivatives (and the generated code) small:
-        with n_h/|n_h| the Jacobian of the full flow was a 6 MB C kernel that took 25 min to
-        compile."""
+        stay polynomial in n_h, which keeps their derivatives (and the generated code) small;
+        with n_h/|n_h| the Jacobian of the full flow does not compile in useful time."""
         return self.normal_field
 
     @property

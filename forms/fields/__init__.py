@@ -44,5 +44,5 @@ for _k in (Scalar(), Vector(), Tensor(), QTensor()):
 
 def of(geo) -> FieldKind:
     """The field kind the geometry's forms are built for (forms.geometry.SurfaceGeometry's
-    ``field_kind``; vector where none was given)."""
-    return geo.field_kind or KINDS["vector"]
+    ``field_kind``: vector where none was given)."""
+    return geo.field_kind
