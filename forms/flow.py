@@ -124,6 +124,68 @@ def metric(model: FlowModel, geo, V, W):
     return M
 
 
+class _Rows:
+    """The residual by the block its test function belongs to (the Jacobian of a curved
+    problem is compiled block by block: one kernel for all of it is too big for the C
+    compiler); F is their sum, in the order the terms were added."""
+
+    def __init__(self):
+        self.by_block, self.F = {}, None
+
+    def add(self, block, term):
+        self.by_block[block] = term if block not in self.by_block else \
+            self.by_block[block] + term
+        self.F = term if self.F is None else self.F + term
+
+
+def _lagrangian(model, geo, parts, q, E):
+    """L: the energy plus the auxiliary constraints' Lagrangians (forms.auxiliary), with the
+    eliminated multipliers of the energy terms (Helfrich); E itself where there are none."""
+    extra = [x for x in (a.lagrangian(geo, parts) for a in model.aux) if x is not None]
+    if not extra and not model.energy.eliminates:
+        return E
+    L = model.energy.lagrangian_form(geo, q)
+    for x in extra:
+        L = L + x
+    return L
+
+
+def _field_rows(rows, model, geo, parts, rates, tests, q, lam, active):
+    """The field's terms: the injected gauge term in the u-row, <D_t q + lambda mu, r> and
+    <mu, s> (eq:L2Grad_weak, eq:time_derivatives_vector and their tensor forms)."""
+    kind, m, fam, dA = model.kind, model.m, model.kind.family, geo.dA
+    u_test = tests.get("u")
+    mu = kind.value(parts["mu"], m)
+    r, s = kind.value(tests["q"], m), kind.value(tests["mu"], m)
+    if u_test is not None:
+        inj = fam.injected_gauge_term(model.gauge, geo, mu, q, u_test)
+        if inj is not None:
+            rows.add("u", lam * inj * dA)
+            active.append(f"gauge term lambda <mu, Psi[W] q>, Psi of the {model.gauge.label}")
+    Dq = kind.value(rates["q"], m)
+    if u_test is not None:
+        conv = fam.convective_term(model.time_derivative, geo, q, rates["u"])
+        if conv is not None:
+            Dq = Dq - conv
+            active.append(f"-Phi[V] q of the {model.time_derivative.label}")
+    ndot = rates.get("nh")       # d/dt n_h (None on a fixed surface)
+    corr = None if ndot is None else kind.tangency_correction(q, geo.n_field, ndot)
+    if corr is not None:
+        Dq = Dq + corr
+        active.append("tangency correction of the rate (keeps q tangential to n_h as the "
+                      "surface turns)")
+    # P_h^T P_h mu rather than P_h mu: P_h = I - n_h n_h is a projector only up to O(h^2)
+    # (n_h is not normalized), and with P_h^2 the semi-discrete rate is exactly
+    # <mu, dq/dt> = -lambda ||P_h mu||^2 <= 0 (energy_rate_terms); with P_h alone it would be
+    # -lambda <mu, P_h mu>, which differs from it by (1 - |n_h|^2)(n_h . mu)^2 and is not
+    # sign-definite (for 2-tensors Pi^* Pi with Pi = P_h . P_h or the Q-tensor projection:
+    # the same argument, forms.fields)
+    mu_t = mu if geo.codim == 0 else kind.project_adjoint(geo, kind.project(geo, mu))
+    rows.add("q", ufl.inner(Dq + lam * mu_t, r) * dA)
+    rows.add("mu", ufl.inner(mu, s) * dA)
+    active.append("<D_t q + lambda mu, r>, <mu, s> - dE/dq[s] (mixed molecular field)")
+
+
 def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
                quadrature_degree: int, y_frozen=None) -> FlowForms:
     """Residual of the gradient flow (see module docstring)."""
@@ -137,88 +199,36 @@ def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
     geo = SurfaceGeometry(mesh, chart, u, quadrature_degree,
                           normal_field=nh if chart.m - chart.surface_dim > 0 else None,
                           field_kind=kind, mean_curvature=parts.get("H"))
-    dA = geo.dA
-    lam = mobility
-    energy = model.energy
-
+    lam, energy = mobility, model.energy
     E = energy.form(geo, q)
     active = [f"energy {d}" for d in energy.describe()]
-    extra = [a.lagrangian(geo, parts) for a in model.aux]
-    extra = [x for x in extra if x is not None]
-    if extra or energy.eliminates:
-        L = energy.lagrangian_form(geo, q)
-        for x in extra:
-            L = L + x
-    else:
-        L = E
-
-    # The residual by the block its test function belongs to (the Jacobian of a curved
-    # problem is compiled block by block: one kernel for all of it is too big for the C
-    # compiler); F itself is their sum, in the order of the terms below.
-    by_block = {}
-
-    def add(block, term):
-        by_block[block] = term if block not in by_block else by_block[block] + term
-        return term
-
-    # lambda dL/dX|_partial[W] - dL/dq[s], both from ufl.derivative.
-    F = None
+    L = _lagrangian(model, geo, parts, q, E)
+    rows = _Rows()
+    # lambda dL/dX|_partial[W] - dL/dq[s], both from ufl.derivative
     if u is not None:
-        F = add("u", lam * partial(L, y, blocks, u=tests["u"]))
+        rows.add("u", lam * partial(L, y, blocks, u=tests["u"]))
     if q is not None:
-        t = add("mu", -partial(L, y, blocks, q=tests["mu"]))
-        F = t if F is None else F + t
+        rows.add("mu", -partial(L, y, blocks, q=tests["mu"]))
     if u is not None:
-        F += add("u", metric(model, geo, rates["u"], tests["u"]) * dA)
+        rows.add("u", metric(model, geo, rates["u"], tests["u"]) * geo.dA)
         active.append("<V, W> (L2 metric on S for the surface velocity)" if model.motion == "full"
                       else f"<V, W> + {model.normal_penalty:g} <P V, P W> (normal motion: "
                       "tangential velocity penalized)")
     if q is not None:
-        mu = kind.value(parts["mu"], m)
-        r, s = kind.value(tests["q"], m), kind.value(tests["mu"], m)
-        fam = kind.family
-        if u is not None:
-            inj = fam.injected_gauge_term(model.gauge, geo, mu, q, tests["u"])
-            if inj is not None:
-                F += add("u", lam * inj * dA)
-                active.append(f"gauge term lambda <mu, Psi[W] q>, Psi of the {model.gauge.label}")
-        Dq = kind.value(rates["q"], m)
-        if u is not None:
-            conv = fam.convective_term(model.time_derivative, geo, q, rates["u"])
-            if conv is not None:
-                Dq = Dq - conv
-                active.append(f"-Phi[V] q of the {model.time_derivative.label}")
-        ndot = rates.get("nh")       # d/dt n_h (None on a fixed surface)
-        corr = None if ndot is None else kind.tangency_correction(q, geo.n_field, ndot)
-        if corr is not None:
-            Dq = Dq + corr
-            active.append("tangency correction of the rate (keeps q tangential to n_h as "
-                          "the surface turns)")
-        # P_h^T P_h mu rather than P_h mu: P_h = I - n_h n_h is a projector only up to
-        # O(h^2) (n_h is not normalized), and with P_h^2 the semi-discrete rate is exactly
-        # <mu, dq/dt> = -lambda ||P_h mu||^2 <= 0 (energy_rate_terms); with P_h alone it was
-        # -lambda <mu, P_h mu>, which differs from ||P_h mu||^2 by (1 - |n_h|^2)(n_h . mu)^2
-        # and is not sign-definite (0.15 % of the rate on the fixed sphere at level 1)
-        # (for 2-tensors Pi^* Pi with Pi = P_h . P_h or the Q-tensor projection, the same
-        # argument: forms.fields)
-        mu_t = mu if geo.codim == 0 else kind.project_adjoint(geo, kind.project(geo, mu))
-        F += add("q", ufl.inner(Dq + lam * mu_t, r) * dA)
-        F += add("mu", ufl.inner(mu, s) * dA)
-        active.append("<D_t q + lambda mu, r>, <mu, s> - dE/dq[s] (mixed molecular field)")
+        _field_rows(rows, model, geo, parts, rates, tests, q, lam, active)
     for n, _, desc in names:
-        if n in ("u", "q", "mu"):
-            continue
-        F += add(n, partial(L, y, blocks, **{n: tests[n]}))
-        active.append(f"algebraic: dL/d{n} = 0 ({desc})")
+        if n not in ("u", "q", "mu"):
+            rows.add(n, partial(L, y, blocks, **{n: tests[n]}))
+            active.append(f"algebraic: dL/d{n} = 0 ({desc})")
     pc_rows = None
     if model.preconditioner == "geometry-frozen" and u is not None and q is not None:
         pc_rows = preconditioner_rows(mesh, chart, model, blocks, y, y_frozen, rates, tests,
-                                      by_block, geo, q, lam, quadrature_degree)
+                                      rows.by_block, geo, q, lam, quadrature_degree)
         active.append("preconditioner: the Jacobian with the field energy's dependence on the "
                       "geometry frozen (solver.preconditioner = geometry-frozen)")
-    return FlowForms(geo=geo, blocks=blocks, F=F, energy=E,
+    return FlowForms(geo=geo, blocks=blocks, F=rows.F, energy=E,
                      energy_terms=energy.term_forms(geo, q), active=active, lagrangian=L,
-                     parts=parts, rates=rates, model=model, by_block=by_block,
+                     parts=parts, rates=rates, model=model, by_block=rows.by_block,
                      by_block_pc=pc_rows)
 
 

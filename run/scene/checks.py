@@ -117,17 +117,38 @@ def validate(data: dict, base: Path | None = None) -> Scene:
     return scene
 
 
+def with_changes(scene: Scene, changes: dict) -> Scene:
+    """A validated copy of a scene with ``{section: {key: value}}`` changed (checked like a
+    file)."""
+    data = scene.as_dict()
+    for sec, kv in changes.items():
+        data.setdefault(sec, {}).update(copy.deepcopy(kv))
+    return validate(data)
+
+
 def _surface_checks(s: dict, given: set, base: Path | None):
     """Keys that belong to the surface kind, defaults of closed surfaces, the number of
     components and the coordinates the expressions may use, what the scene calls for."""
-    kind = s["surface"]["kind"]
-    surface = SURFACES[kind]
-    flat = surface.flat
-    m = 2 if flat else 3
+    surface = SURFACES[s["surface"]["kind"]]
+    m = 2 if surface.flat else 3
     # (a key given with its default value changes nothing: validated scenes validate again)
     changed = {(sec, k) for sec, k in given if s[sec][k] != SCHEMA[sec][k].default}
-    wrong = (CURVED_ONLY if flat else FLAT_ONLY) & changed
-    for sec, k in sorted(wrong):
+    _surface_keys(s, given, changed, surface, m)
+    _field_checks(s, given, changed, m)
+    _terms_checks(s, surface.flat)
+    _expression_checks(s, m)
+    if surface.from_file:
+        _mesh_file(s, base)
+    if s["field"]["kind"] not in KINDS:      # field.kind = "none": a geometric flow
+        _geometric_flow_checks(s, changed)
+    _motion_checks(s, surface.flat, changed)
+
+
+def _surface_keys(s: dict, given: set, changed: set, surface, m: int):
+    """Keys of the other surface family or of another surface kind are errors; a closed
+    surface fills its own defaults (three Cartesian components, the kind's)."""
+    kind, flat = surface.name, surface.flat
+    for sec, k in sorted((CURVED_ONLY if flat else FLAT_ONLY) & changed):
         closed = ", ".join(n for n, sk in SURFACES.items() if not sk.flat)
         where = f"a closed surface ({closed})" if flat else "the flat periodic rectangle"
         raise InputError(f"{sec}.{k} only applies to {where}, not to surface.kind = "
@@ -138,7 +159,6 @@ def _surface_checks(s: dict, given: set, base: Path | None):
                 raise InputError(f"surface.{key} belongs to surface.kind = \"{other.name}\", "
                                  f"not {show(kind)}")
     if not flat:
-        # defaults with the three Cartesian components of a closed surface
         if ("surface", "displacement") not in given:
             s["surface"]["displacement"] = ["0"] * m
         if ("field", "initial") not in given:
@@ -146,9 +166,13 @@ def _surface_checks(s: dict, given: set, base: Path | None):
         for k, v in surface.defaults.items():
             if ("surface", k) not in given:
                 s["surface"][k] = v
+
+
+def _expression_checks(s: dict, m: int):
+    """The displacement has one expression per Cartesian component; expressions use the
+    coordinates of the reference surface only."""
+    flat = m == 2
     allowed = {"x", "y"} if flat else {"x", "y", "z"}
-    _field_checks(s, given, changed, m)
-    _terms_checks(s, flat)
     for sec, key in (("surface", "displacement"), ("field", "initial"), ("field", "director")):
         v = s[sec][key]
         if key == "displacement" and len(v) != m:
@@ -160,23 +184,30 @@ def _surface_checks(s: dict, given: set, base: Path | None):
             if extra:
                 raise InputError(f"{sec}.{key} = {show(v)}: {sorted(extra)[0]} is not a "
                                  "coordinate of the flat rectangle (x, y)")
+
+
+def _geometric_flow_checks(s: dict, changed: set):
+    """field.kind = "none": no field keys, and some energy of the surface to minimize."""
+    e = s["energy"]
+    for k in ("K", "omega"):
+        if ("energy", k) in changed:
+            raise InputError(f"energy.{k} needs a field; field.kind = \"none\"")
+    for k in ("gauge", "time_derivative"):
+        if ("flow", k) in changed:
+            raise InputError(f"flow.{k} needs a field; field.kind = \"none\" has no "
+                             "gauge")
+    for k in ("initial", "noise", "seed"):
+        if ("field", k) in changed:
+            raise InputError(f"field.{k} needs a field; field.kind = \"none\"")
+    if e["kappa"] == 0 and e["sigma"] == 0:
+        raise InputError("field.kind = \"none\" with energy.kappa = 0 and energy.sigma = 0: "
+                         "there is no energy to minimize")
+
+
+def _motion_checks(s: dict, flat: bool, changed: set):
+    """flow.motion against the surface and the energy, the solver's operator, the
+    constraints' stiffness."""
     f, e = s["flow"], s["energy"]
-    if surface.from_file:
-        _mesh_file(s, base)
-    if s["field"]["kind"] not in KINDS:      # field.kind = "none": a geometric flow
-        for k in ("K", "omega"):
-            if ("energy", k) in changed:
-                raise InputError(f"energy.{k} needs a field; field.kind = \"none\"")
-        for k in ("gauge", "time_derivative"):
-            if ("flow", k) in changed:
-                raise InputError(f"flow.{k} needs a field; field.kind = \"none\" has no "
-                                 "gauge")
-        for k in ("initial", "noise", "seed"):
-            if ("field", k) in changed:
-                raise InputError(f"field.{k} needs a field; field.kind = \"none\"")
-        if e["kappa"] == 0 and e["sigma"] == 0:
-            raise InputError("field.kind = \"none\" with energy.kappa = 0 and energy.sigma = 0: "
-                             "there is no energy to minimize")
     if flat and f["motion"] == "normal":
         raise InputError("flow.motion = \"normal\" on the flat in-plane rectangle: it has no "
                          "normal motion (use \"full\" or \"none\")")
