@@ -94,7 +94,6 @@ def generic_state(surface, field_kind: str, degree: int = 1, seed: int = 11):
                                                       -P[:, 0] ** 2])).reshape(-1)
         f["nh"].x.array[:] = (nrm * (1 + 0.02 * P[:, [0]])).reshape(-1)
         f["H"].x.array[:] = (-2 * nrm + 0.1 * rng.standard_normal(P.shape)).reshape(-1)
-        from run.process import compat
         Pk = compat.dof_coordinates(Vk)[:, :3]
         base = np.column_stack([1 + 0 * Pk[:, 0], 0.3 * Pk[:, 2], 0.8 * Pk[:, 0],
                                 0.5 * Pk[:, 1], -0.4 * Pk[:, 2] * Pk[:, 0]] * 2)[:, :k]
@@ -188,10 +187,11 @@ def short_run(scene, overrides=(), steps: int = 5, comm=None, out=None) -> dict:
     from mpi4py import MPI
     from run import scene as scene_mod
     from run.driver.run import Run
+    from run.output.energy_log import energy_law
     comm = comm or MPI.COMM_WORLD
     sc = scene if isinstance(scene, scene_mod.Scene) else scene_mod.load(scene, list(overrides))
-    sc = sc.with_changes({"limits": {"max_steps": steps},
-                          "output": {"vtk": False, "plots": False, "progress": 1e9}})
+    sc = scene_mod.with_changes(sc, {"limits": {"max_steps": steps},
+                                     "output": {"vtk": False, "plots": False, "progress": 1e9}})
     tmp = None
     if out is None:
         tmp = tempfile.mkdtemp(prefix="gaugeflow-check-") if comm.rank == 0 else None
@@ -205,9 +205,8 @@ def short_run(scene, overrides=(), steps: int = 5, comm=None, out=None) -> dict:
         if kind is None:
             raise
         status = kind
-    law = run.log.energy_law() if run.log else {"worst_rate_mismatch": 0.0,
-                                                "energy_balance_error": 0.0}
-    return {"rows": list(run.log.rows) if run.log else [], "law": law, "status": status,
+    rows = list(run.log.rows) if run.log else []
+    return {"rows": rows, "law": energy_law(rows), "status": status,
             "problem": run.problem, "out": out}
 
 

@@ -5,11 +5,9 @@ table, Taylor remainders of every new energy term, the residual against its Jaco
 energy against its closed form on a sphere."""
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
-from mpi4py import MPI
 
 from forms.energies import Energy, make_term
 from gauges import FAMILIES, pairs
@@ -233,8 +231,9 @@ def test_qtensor_stays_in_Q_on_a_moving_sphere(tmp_path):
     trace-free to round-off (the unknowns parameterize Sym_0) and tangential, |q n| / |q| =
     O(h) (the continuous normal field)."""
     from run.driver.run import Run
-    sc = make_curved("qtensor", 2).with_changes({"flow": {"motion": "normal"},
-                                                 "energy": {"kappa": 0.5}})
+    from run import scene as scene_mod
+    sc = scene_mod.with_changes(make_curved("qtensor", 2), {"flow": {"motion": "normal"},
+                                                            "energy": {"kappa": 0.5}})
     r = Run(sc, tmp_path / "r", echo=lambda *a, **k: None)
     r.execute()
     p = r.problem

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import os
 import platform
-import time
 from pathlib import Path
 
 from mpi4py import MPI
@@ -23,18 +22,16 @@ def scene(name: str, overrides=()):
 
 
 def run(sc, out: Path, on_snapshot=None, comm=MPI.COMM_WORLD):
-    """Run a scene quietly; returns the Run (``.stop`` is set if it stopped early)."""
+    """Run a scene quietly; returns the Run (``.stop`` is set if it stopped early; its
+    ``wall["total"]`` is the whole run's wall time)."""
     from run.driver.run import Run
     r = Run(sc, out, comm, echo=lambda *a, **k: None, overwrite=True)
     r.on_snapshot = on_snapshot
-    t0 = time.perf_counter()
     try:
         r.execute()
     except RunStopped as stop:
         if stop.kind == "signal":
             raise          # Ctrl-C / SIGTERM stops the whole benchmark, not one case
-
-    r.bench_wall = time.perf_counter() - t0
     return r
 
 

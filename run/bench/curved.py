@@ -45,7 +45,7 @@ def resumable(sc, out: Path):
             stop = RunStopped(s["stop"]["kind"], s["stop"]["message"], s["stop"].get("t")) \
                 if s.get("stop") else None
             return SimpleNamespace(out=out, summary=s, status=s["status"], stop=stop,
-                                   bench_wall=s["wall_time_s"]["total"], problem=None)
+                                   wall=s["wall_time_s"], problem=None)
     return run(sc, out)
 
 
@@ -146,8 +146,7 @@ def hard(work: Path, quick: bool) -> list[dict]:
                                           .replace(",", "")))
         a = analyse(r)
         e = read_energy_csv(Path(r.out) / "energy.csv")
-        a.update(case=name, what=what, wall_s=getattr(r, "bench_wall",
-                                                      time.perf_counter() - t0),
+        a.update(case=name, what=what, wall_s=r.wall.get("total", time.perf_counter() - t0),
                  min_angle=float(np.min(e["min_angle_deg"])) if "min_angle_deg" in e else None,
                  stop=(r.stop.args[1] if r.stop is not None and len(r.stop.args) > 1
                        else (str(r.stop) if r.stop else "")))
@@ -210,7 +209,7 @@ def fo_helfrich(work: Path, quick: bool) -> list[dict]:
             Xc = X - X.mean(axis=0)
             ev = np.linalg.eigvalsh(Xc.T @ Xc / len(Xc))
             row = {"motion": motion, "gauge": gauge, "t_end": float(e["t"][-1]),
-                   "status": r.status, "wall_s": r.bench_wall,
+                   "status": r.status, "wall_s": r.wall["total"],
                    "aspect": float(math.sqrt(ev[-1] / ev[0])),
                    "area": float(e["area"][-1]), "area_drift": float(e["area_drift"][-1]),
                    "volume": float(e["volume"][-1]),
@@ -252,7 +251,7 @@ def main(quick: bool, docs: Path, work: Path):
     sc = scaling(work, quick)
     print("the FO-Helfrich sphere", flush=True)
     foh = fo_helfrich(work, quick)
-    text = [f"# Closed curved surfaces: accuracy, hard cases, time per step\n",
+    text = ["# Closed curved surfaces: accuracy, hard cases, time per step\n",
             f"`python3 -m run.bench curved{' --quick' if quick else ''}` on {machine()}, "
             f"1 rank.\n",
             "## Accuracy against cost\n",

@@ -4,13 +4,12 @@ A case either *completes* (to t_end, the energy law holding: the measured rate f
 -lambda ||grad E||^2 + <dE/dq, (Phi - Psi) q>, and consistent pairs dissipate at every step)
 or *stops cleanly* (a clear reason, exit code 3, everything computed so far kept, no NaN
 anywhere). Anything else is a defect. The twelve inconsistent pairs are also classified:
-principal symbol at t = 0 (run/stability.py), growth of the linearized spectrum under mesh
+principal symbol at t = 0 (run/driver/stability.py), growth of the linearized spectrum under mesh
 refinement, and the time each run stops at under refinement.
 """
 from __future__ import annotations
 
 import csv
-import math
 from pathlib import Path
 
 import numpy as np
@@ -80,7 +79,7 @@ def analyse(r) -> dict:
             "monotone": bool(not rises.any()),
             "steps": s.get("counters", {}).get("steps"),
             "energy_rejections": s.get("counters", {}).get("energy_rejections"),
-            "wall_s": s.get("wall_time_s", {}).get("time_stepping", r.bench_wall),
+            "wall_s": s.get("wall_time_s", {}).get("time_stepping", r.wall["total"]),
             "message": str(r.stop) if r.stop else ""}
 
 
@@ -207,7 +206,7 @@ def write(rows, evidence, docs: Path, quick: bool, spectra_ny, stop_ny):
     L += ["## The inconsistent pairs", "",
           "Linearizing the flat flow about a state with field q and a plane wave of direction n "
           "and wave number k gives d/dt q^ = -lambda K k^2 (I + k^2 C(n)) q^ + lower order with "
-          "C(n) = B_Phi(n) B_Psi(n)^T, B_T(n) W = T[W n^T] q (run/stability.py). Consistent "
+          "C(n) = B_Phi(n) B_Psi(n)^T, B_T(n) W = T[W n^T] q (run/driver/stability.py). Consistent "
           "pairs have C = B B^T >= 0. For (upper gauge, lower time derivative) and (lower, "
           "upper) C(n) has the eigenvalue -(q.n)^2: short waves grow like exp(lambda K k^4 "
           "(q.n)^2 t), faster the finer the mesh: these two pairs are ill-posed at every state "

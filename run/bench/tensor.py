@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import subprocess
 import sys
 import time
@@ -26,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from run import scene as scene_mod
 from run.outdir import atomic_text
 from run.output.formats import md_table, read_energy_csv
 
@@ -114,7 +114,7 @@ def hard(work: Path, quick: bool) -> list[dict]:
             sets = sets[:1] + ["time.t_end=10", "output.times=[0.0,1.0,10.0]"]
         sc = scene(sc_name, sets + (["time.t_end=1"] if quick and "flat" in sc_name else []))
         if "annihilate" in name:
-            sc = sc.with_changes({"output": {"vtk": False}})
+            sc = scene_mod.with_changes(sc, {"output": {"vtk": False}})
         r = resumable(sc, work / ("hard_" + "".join(c if c.isalnum() else "_" for c in name)))
         a = analyse(r)
         d = _defects(r.out)

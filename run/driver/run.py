@@ -88,11 +88,6 @@ class Run:
     def last_row(self) -> dict | None:
         return self.log.last if self.log is not None else None
 
-    def energy_law_check(self) -> dict:
-        """The run's energy law (eq:dissipation) from energy.csv's rows."""
-        from run.output.energy_log import energy_law
-        return energy_law(self.log.rows if self.log else [])
-
     # -- the run ----------------------------------------------------------------------------
     def execute(self):
         rec = self.record

@@ -5,6 +5,6 @@ the sweep files of run.batch (sweep).
 
 Nothing here needs PETSc or dolfinx: a scene is checked completely before they start.
 """
-from run.scene.checks import defaults, validate  # noqa: F401
+from run.scene.checks import defaults, validate, with_changes  # noqa: F401
 from run.scene.files import apply_override, load, parse_toml, parse_value, read_text  # noqa: F401
 from run.scene.scene import Scene  # noqa: F401

@@ -15,11 +15,10 @@ modules need as properties, derived once from the registries that own them:
 
 No module outside this wing indexes the raw TOML tables: they read these attributes.
 ``as_dict()`` gives the scene back as TOML-like tables (summary.json records it; validating
-it again gives the same Scene), ``with_changes`` a validated variant.
+it again gives the same Scene; run.scene.with_changes a validated variant).
 """
 from __future__ import annotations
 
-import copy
 import dataclasses
 from dataclasses import dataclass
 from functools import cached_property
@@ -190,14 +189,6 @@ class Scene:
         out["terms"] = {t.name: dict(t.coefficients) for t in self.terms}
         out["petsc"] = dict(self.petsc)
         return out
-
-    def with_changes(self, changes: dict) -> "Scene":
-        """A validated copy with ``{section: {key: value}}`` changed (checked like a file)."""
-        from run.scene.checks import validate
-        data = self.as_dict()
-        for sec, kv in changes.items():
-            data.setdefault(sec, {}).update(copy.deepcopy(kv))
-        return validate(data)
 
     # -- the surface ---------------------------------------------------------------------------
     @property
