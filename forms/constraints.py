@@ -9,13 +9,11 @@ The penalty is part of the energy, so the energy law holds with it, and its effe
 multiplier (the tension or pressure that keeps Q) is k (Q - Q0)/Q0, reported per step with the
 drift (Q - Q0)/Q0. Its variation c dQ/dX[W], c = k (Q - Q0)/Q0, is assembled with c a
 Constant refreshed from the state, and the Jacobian's rank-one part (k/Q0) dQ (x) dQ is applied
-matrix-free on top of the assembled one (run.stepper). Why not an exact multiplier: a global
+matrix-free on top of the assembled one (run.solvers.stepper). Why not an exact multiplier: a global
 scalar unknown has no place in a DOLFINx function space on both Debian versions; the drift is
 bounded by the penalty (~1/k) and reported, so the user sees what the constraint achieved.
 """
 from __future__ import annotations
-
-import ufl
 
 
 class GlobalConstraint:
@@ -72,5 +70,3 @@ def reduced_volume(area: float, volume: float) -> float:
     R = math.sqrt(area / (4 * math.pi))
     return volume / (4 * math.pi / 3 * R ** 3)
 
-
-__all__ = ["AreaConstraint", "VolumeConstraint", "CONSTRAINTS", "reduced_volume", "ufl"]

@@ -58,6 +58,6 @@ def surfaces():
     return SURFACES
 
 
-__all__ = ["fields", "Energy", "EnergyTerm", "TERMS", "make_term", "register_term", "KINDS",
-           "FAMILIES", "pairs", "gauge_identity", "residual_jacobian_remainders", "short_run", "taylor_rate",
+__all__ = ["Energy", "EnergyTerm", "TERMS", "make_term", "register_term", "KINDS", "FAMILIES",
+           "pairs", "gauge_identity", "residual_jacobian_remainders", "short_run", "taylor_rate",
            "taylor_remainders", "load_scene", "main", "surfaces"]

@@ -183,6 +183,3 @@ def local_growth_order(sigmas, hs) -> float:
         return 0.0
     return float(np.log(s[-1] / s[-2]) / np.log(h[-2] / h[-1]))
 
-
-__all__ = ["SymbolCheck", "set_state_rate", "spectral_abscissa", "local_growth_order",
-           "symbol", "tensor_symbol", "min_real_eig"]

@@ -26,7 +26,7 @@ from run.process import compat
 from run.process import petsc_options
 from run.process import signals
 from run.process.errors import InputError, RunStopped
-from run.solvers.jacobian import RankOne, Refresh
+from run.solvers.jacobian import RankOne, Refresh, reuse_interval
 from run.solvers.linear import DIFFERENTIAL
 from run.solvers.options import stepper_options
 
@@ -44,7 +44,7 @@ class TimeStepper:
                  error_control: str = "all", linear=None, reuse: int | None = None,
                  petsc_table: dict | None = None):
         self.p = p = problem
-        self.reuse = reuse or (1 if p.surface.tdim == 1 else 5)
+        self.reuse = reuse or reuse_interval(0, None, p.surface.tdim)
         self.petsc_table = dict(petsc_table or {})
         # on closed surfaces a Jacobian costs hundreds of residuals and GMRES needs a handful;
         # an inexact compiled Jacobian (the geometry-frozen preconditioner) is only ever a
@@ -124,13 +124,12 @@ class TimeStepper:
 
         "all" (default): every block. mu ~ dE/dq is algebraic (index 1) and fixed by the
         state, so its error is the state's error in a stronger norm; measuring it makes the
-        step control stricter (the paper scene at tolerance 1e-3: 85 steps, against 45 steps
-        and an energy law off by 6 % without it).
+        step control stricter (and the energy law hold better, docs/schemes.md).
         "differential": u and q only (IDA's suppressalg). For very tight tolerances: Newton's
         error in mu (~ M^-1 F, the residual over the mass matrix) does not shrink with the
-        step, and measured on mu it held the estimate above the tolerance at any step and
-        drove the step to dt_min (1D P2, 200-400 cells, rtol = atol = 1e-10, BDF4/5, at
-        t ~ 0.04). A tolerance of 1e300 removes a component from PETSc's weighted norm."""
+        step, and measured on mu it can hold the estimate above the tolerance at any step and
+        drive the step to dt_min. A tolerance of 1e300 removes a component from PETSc's
+        weighted norm."""
         differential = self.p.owned_entries(True)
         if error_control == "all" or len({n in DIFFERENTIAL for n in self.p.names}) < 2:
             ts.setTolerances(rtol=rtol, atol=atol)
