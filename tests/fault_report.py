@@ -19,21 +19,21 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 # the guards of the cases that are test functions rather than table rows
 GUARDS = {
     "test_overwrite_replaces_only_the_previous_runs_files": "outdir.check_path (--overwrite)",
-    "test_a_raised_limit_lets_the_run_go": "scene._limits reads [limits]",
+    "test_a_raised_limit_lets_the_run_go": "scene.checks._limits reads [limits]",
     "test_unused_petsc_option_is_reported_not_ignored": "petsc_options.unused_prefixed",
     "test_internal_error_goes_to_a_crash_log": "cli.guarded: crash log",
-    "test_missing_scene_and_non_utf8_sweep": "scene.read_text (sweep)",
+    "test_missing_scene_and_non_utf8_sweep": "scene.files.read_text (sweep)",
     "test_batch_refuses_a_folder_that_holds_another_batch": "outdir.prepare (batch)",
-    "test_signal_stops_a_run_cleanly": "signals + evolve._sync + writers",
-    "test_signal_during_a_long_step_ends_it_at_once": "stepper._ifunction (stop request)",
+    "test_signal_stops_a_run_cleanly": "signals + driver.stopping.Synchronizer + output",
+    "test_signal_during_a_long_step_ends_it_at_once": "solvers.stepper._ifunction (stop request)",
     "test_second_sigint_during_the_final_writes": "signals.optional + outdir.atomic",
     "test_sigterm_during_form_compilation_and_the_cache_afterwards":
         "signals (set-up) + jitcache",
     "test_killed_compilation_does_not_break_later_runs": "jitcache.compiling",
     "test_sigint_stops_the_whole_batch": "batch.run_members",
-    "test_output_folder_that_disappears": "outdir.check + evolve._finish",
+    "test_output_folder_that_disappears": "outdir.check + driver.run._finish",
     "test_energy_log_replaced_by_another_program": "outdir.check (inode of energy.csv)",
-    "test_batch_member_name_under_mpirun": "batch.NAME",
+    "test_batch_member_name_under_mpirun": "scene.sweep.NAME",
 }
 UNCHECKED = [  # cases whose checks are on files, not on an error line
     ("test_closed_stdout_is_not_an_error", "0", "(no line; the run completes)",
@@ -45,13 +45,13 @@ UNCHECKED = [  # cases whose checks are on files, not on an error line
      "(killed; summary.json: stopped, kind killed, t of the last energy.csv row)", "watchdog"),
     ("test_full_disk_stops_cleanly_and_keeps_whole_rows[full-during-snapshot]", "3",
      "gaugeflow: stopped: cannot write .../surface_0001.vtu: No space left on device ...",
-     "outdir.atomic + evolve._sync"),
+     "outdir.atomic + driver.stopping.Synchronizer"),
     ("test_full_disk_stops_cleanly_and_keeps_whole_rows[full-during-energy-csv]", "3",
      "gaugeflow: stopped: cannot write .../energy.csv: No space left on device ...; kept: "
      "energy.csv with N of the N+1 rows", "outdir.AppendLog (cut a partial row)"),
     ("test_signal_to_mpirun_stops_both_ranks_cleanly[SIGTERM|SIGINT]", "1 (mpirun)",
      "summary.json: stopped, kind signal; energy.csv whole; no temporary files",
-     "signals + evolve._sync on 2 ranks"),
+     "signals + driver.stopping.Synchronizer on 2 ranks"),
 ]
 
 

@@ -12,7 +12,7 @@ from dolfinx import fem
 import dolfinx.fem.petsc as fem_petsc
 from petsc4py import PETSc
 
-from gauges.vector import GAUGES, TIME_DERIVATIVES
+from gauges.vector import GAUGES
 from run.process import compat
 from run.problem import build_problem, set_initial_state
 from run.driver.run import Run

@@ -3,10 +3,8 @@ a run that stops early keeps what it computed."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
-import sys
 
 import numpy as np
 import pytest

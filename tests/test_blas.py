@@ -1,6 +1,6 @@
 """The BLAS under MUMPS: run/setup installs Debian's threaded OpenBLAS (the reference BLAS makes
 the LU of the 2D scene 5x slower), and under mpirun each rank gets cores / ranks BLAS threads
-(run._bootstrap.blas_thread_defaults), so that 2 ranks on 2 cores never run 4 busy threads.
+(run.process.bootstrap.blas_thread_defaults), so that 2 ranks on 2 cores never run 4 busy threads.
 The last test is in the mpi subset: on 2 ranks it checks the threads OpenBLAS really uses."""
 from __future__ import annotations
 

@@ -9,12 +9,10 @@ order (implicit Euler 1, BDF-k k).
 """
 from __future__ import annotations
 
-from pathlib import Path
 
-import numpy as np
 import pytest
 
-from run.bench.accuracy import Case, Config, reference, scaled, schedule_overrides
+from run.bench.accuracy import Case, Config, reference, schedule_overrides
 from run.solvers.schemes import SCHEMES
 
 from conftest import rates

@@ -26,14 +26,13 @@ from forms.auxiliary import MeanCurvatureVector, ProjectedNormal
 from forms.geometry import SurfaceGeometry
 from run.process import compat
 from run import scene as scene_mod
-from run import surfaces
 from run.process.errors import InputError
 from run.driver.run import Run
 
 QUIET = {"times": [], "vtk": False, "plots": False, "progress": 1e9}
 
 
-def curved_scene(**sections) -> dict:
+def curved_scene(**sections):
     """A validated closed-surface scene: sections update the defaults (output off)."""
     data = {"output": dict(QUIET)}
     for sec, table in sections.items():
@@ -59,7 +58,7 @@ def orders(errors, h):
 def build_surface(kind: str, level: int, degree: int, **keys):
     sc = curved_scene(surface={"kind": kind, "refinement": level, "geometry_degree": degree,
                                **keys}, field={"kind": "none"}, energy={"sigma": 1.0})
-    return surfaces.SURFACES[kind].build(MPI.COMM_WORLD, sc)
+    return sc.surface_kind.build(MPI.COMM_WORLD, sc.surface)
 
 
 # -- geometry -------------------------------------------------------------------------------------

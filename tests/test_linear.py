@@ -1,4 +1,4 @@
-"""Every linear solver of the registry (run.linear.LINEAR, solver.linear) gives the solution of
+"""Every linear solver of the registry (run.solvers.linear.LINEAR, solver.linear) gives the solution of
 plain LU to the solver tolerance on the flat 2D twist (u, q | mu), with small and large
 steps, and on fixed surfaces (q | mu: flat and the sphere, where "auto" picks the
 fieldsplit), serially and on 2 ranks (the whole module is in the mpi subset); the fieldsplit

@@ -61,7 +61,7 @@ def main(quick: bool, docs: Path, work: Path):
               f"third {third['compile']:.2f} s", flush=True)
     deb = Path("/etc/debian_version").read_text().strip().split(".")[0]
     sfx = "_quick" if quick else ""
-    text = [f"# Form compilation per scene family (`python3 -m run.bench compile`)", "",
+    text = ["# Form compilation per scene family (`python3 -m run.bench compile`)", "",
             f"Machine: {machine()}.", "",
             "compile = summary.json wall_time_s.form_compilation (FFCx + C compiler + loading); "
             "process = the whole process (imports, mesh, compilation, one step, output); first "

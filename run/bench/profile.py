@@ -135,7 +135,7 @@ def write(rows, whole, compile_cold, docs: Path, quick: bool, steps: int, dt: fl
          "iteration), other = the rest of the step (energy, energy-law and "
          "orientation measurements with the velocity mass solve, Python). 'vs plain LU' is the "
          "time per step of the first solver (the baseline, same size and ranks) divided by "
-         "this one's; solver.linear is what the scene's \"auto\" resolved to (run/linear.py). "
+         "this one's; solver.linear is what the scene's \"auto\" resolved to (run/solvers/linear.py). "
          "Each line is a fresh process with a warm form cache; one rank runs MUMPS's BLAS on "
          "all cores, two ranks one BLAS thread each.", "",
          f"Form compilation: first time (empty cache) {compile_cold:.1f} s, cached "

@@ -3,7 +3,7 @@ preconditioner (solver.linear), with fitted exponents, Krylov counts, peak memor
 speed-up on 2 ranks (docs/scaling.{md,json}).
 
 Ladders: the flat rectangle and the sphere with a P1 field on the fixed surface (flow.motion
-= "none", y = (q | mu): the structure on which "auto" picks the fieldsplit, run.linear), at
+= "none", y = (q | mu): the structure on which "auto" picks the fieldsplit, run.solvers.linear), at
 large steps (3 steps of dt = 0.1 from t = 0, where the Hessian dominates the mass matrix and
 an iterative solver is tested hardest). Plain LU (MUMPS on OpenBLAS) runs the whole ladder.
 Results are written after every point, so a run cut short keeps what it measured.

@@ -1,6 +1,6 @@
 """Which time scheme buys accuracy cheapest: the work-precision diagram of the paper's 1D
 scene (flat twist, P2, material gauge and the other consistent pairs), every scheme of
-run.schemes.SCHEMES against tolerance, mesh and step cap, and the start-up of a run.
+run.solvers.schemes.SCHEMES against tolerance, mesh and step cap, and the start-up of a run.
 
 All runs are in this one process (like the members of a batch: the forms are compiled once,
 after that each run finds them in the process and the disk cache), and are timed by their

@@ -4,7 +4,7 @@ not with surface motion: the spectrum of the Newton matrix's Schur complement at
     python3 -m run.bench.schur_spectrum [--cells 16] [--dt 0.1] [--set flow.gauge=upper ...]
 
 The Jacobian J = dF/dy + shift dF/dydot (shift = 1/dt) of the first implicit Euler step from
-the initial state of the flat 2D twist on N x N cells is split as in run.linear,
+the initial state of the flat 2D twist on N x N cells is split as in run.solvers.linear,
 
     J = [ D  C ]   (algebraic rows: mu, whose block D is the mass matrix)
         [ B  A ]   (differential rows: u, q),

@@ -10,7 +10,7 @@ atomically, and watched while the run goes on.
   .vtu that looks complete; the temporary file is removed on failure.
 * Write failures (a full disk, a folder that disappeared) do not raise on rank 0 alone, which
   would leave the other ranks waiting: the first failure is recorded and the time loop stops
-  every rank together at its next step boundary (``failure``, checked in run.evolve).
+  every rank together at its next step boundary (``failure``, checked in run.driver.stopping).
 """
 from __future__ import annotations
 

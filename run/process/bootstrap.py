@@ -86,8 +86,8 @@ def process_defaults():
 
 def blas_thread_defaults():
     """MUMPS's dense frontal kernels run in the system BLAS; run/setup installs Debian's
-    threaded OpenBLAS for it (reference BLAS: 4.6 GFlop/s in dgemm, OpenBLAS: 71 on one thread,
-    121 on two; the LU of the 2D scene at 200 x 200 cells 5x faster, measured on Debian 12).
+    threaded OpenBLAS for it (docs/solvers.md: Debian's reference BLAS makes the 2D LU several
+    times slower).
     Its threads share the cores with the MPI ranks: k ranks on a node get (cores / k) threads
     each, at least one, so that ``mpirun -n 2`` on 2 cores does not run 4 busy threads. Only a
     default: a user's OPENBLAS_NUM_THREADS (or OMP_NUM_THREADS) wins; a singleton keeps
@@ -108,7 +108,7 @@ def blas_thread_defaults():
 def singleton_mpi_defaults():
     """A process started without mpirun is one rank on one node: Open MPI's UCX messaging
     layer (for InfiniBand networks) has nothing to do there, but probing it is half of
-    MPI_Init (0.37 s -> 0.17 s with the ob1 layer, measured on Debian 12's Open MPI 4.1).
+    MPI_Init (docs/schemes.md, start-up).
     Only a default: a user's OMPI_MCA_pml wins, and runs under a launcher are left alone."""
     if not any(k in os.environ for k in LAUNCHER_ENV):
         os.environ.setdefault("OMPI_MCA_pml", "ob1")
@@ -118,11 +118,11 @@ def init_petsc(prog: str, petsc_args: list[str]):
     process_defaults()
     import petsc4py
     if not any(a.lstrip("-") == "options_left" for a in petsc_args):
-        # gaugeflow reports unused options itself, in one line (run.petsc_options); PETSc
+        # gaugeflow reports unused options itself, in one line (run.process.petsc_options); PETSc
         # 3.22 would also print its own block at exit, after the error line
         petsc_args = petsc_args + ["-options_left", "0"]
     if "-no_signal_handler" not in petsc_args:
-        # signals are gaugeflow's (run.signals: a clean stop); PETSc's handlers would abort
+        # signals are gaugeflow's (run.process.signals: a clean stop); PETSc's handlers would abort
         # on SIGTERM/SIGPIPE/SIGUSR1 and, at PetscFinalize, reset SIGINT to its default, so
         # that a late Ctrl-C would kill a run that has already written everything
         petsc_args = petsc_args + ["-no_signal_handler"]

@@ -101,7 +101,7 @@ def _comm_of(ufl_object):
 
 def compile_form(a, jit_options: dict | None = None):
     """``fem.form`` with the keyword names of the installed version, compiled into
-    gaugeflow's own JIT cache under its lock (run.jitcache: safe against interruption)."""
+    gaugeflow's own JIT cache under its lock (run.process.jitcache: safe against interruption)."""
     from run.process import jitcache
     jit = jitcache.jit_options()
     jit.update(jit_options or {})

@@ -83,8 +83,8 @@ def compiling(comm=None):
         fcntl.flock(fd, fcntl.LOCK_EX)
         # Only lock holders create entries, and each creation changes the directory's mtime:
         # if it is what it was when this process last left the cache in order, nobody has
-        # compiled since and there is nothing stale (a listing of thousands of files costs
-        # ~8 ms, and a run compiles 10-20 forms)
+        # compiled since and there is nothing stale (a listing of thousands of files is not
+        # free, and a run compiles 10-20 forms)
         if _CLEAN.get(d) != d.stat().st_mtime_ns:
             for f in stale_entries(d):
                 try:

@@ -31,12 +31,12 @@ DEFAULT_PETSC = {
     "snes_atol": 1e-10,
     "snes_stol": 1e-10,  # stagnation at round-off (e.g. strongly compressed cells) is convergence
     "snes_max_it": 25,
-    # Linear solver (run.bench profile, docs/performance.md): GMRES preconditioned by an LU
-    # factorization (MUMPS) of a Jacobian that is refreshed only every few Newton iterations
-    # (solver.reuse_preconditioner), after a failed solve, or when the step changes a lot.
-    # The factorization dominates the cost in 2D; reusing it is 2-3x faster than plain LU,
-    # and unlike ILU-preconditioned GMRES it stays robust at the large steps of an adaptive
-    # run. solver.reuse_preconditioner = 1 gives plain LU (KSP preonly).
+    # Linear solver (docs/performance.md): GMRES preconditioned by an LU factorization
+    # (MUMPS) of a Jacobian that is refreshed only every few Newton iterations
+    # (solver.reuse_preconditioner), after a failed solve, or when the step changes a lot:
+    # the factorization dominates the cost in 2D, and unlike ILU-preconditioned GMRES this
+    # stays robust at the large steps of an adaptive run. solver.reuse_preconditioner = 1
+    # gives plain LU (KSP preonly).
     "ksp_type": "gmres",
     "ksp_rtol": 1e-8,
     "ksp_max_it": 200,

@@ -1,7 +1,7 @@
 """A run's watchdog: marks summary.json as stopped when the run's process dies without
 finishing its output.
 
-Signals that can be caught end a run cleanly (run.signals). Some cannot: SIGKILL, the
+Signals that can be caught end a run cleanly (run.process.signals). Some cannot: SIGKILL, the
 out-of-memory killer, ``mpirun`` killing its ranks a second after forwarding SIGTERM while
 a rank is inside a long factorization, a crash in compiled code. Rank 0 of every run starts
 this small process (standard library only, so it starts in milliseconds) with a pipe on its
@@ -11,7 +11,7 @@ pipe closes without it, the run's process is gone: a summary.json that still say
 last row of energy.csv, and what happened. The watchdog ignores the signals that stop the
 run, lives in its own session, and exits as soon as the pipe closes.
 
-    python3 run/watchdog.py OUT_DIR
+    python3 run/process/watchdog.py OUT_DIR
 """
 from __future__ import annotations
 

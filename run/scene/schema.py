@@ -330,15 +330,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
                          lambda v: None if 0 <= v < 60 else "must be in [0, 60) degrees"),
     },
     "limits": {
-        # Memory: the direct factorization needs about 9 kB per unknown on the flat 2D scene
-        # (peak RSS 0.60 GB at 60 000 unknowns, 2.2 GB at 240 000; README "Input limits"), and
-        # fill-in grows faster than linearly: a million unknowns is ~10 GB of the 24 GB
-        # machines we test on.
+        # Memory: the direct factorization needs about 9 kB per unknown, growing faster than
+        # linearly (README "Input limits"): a million unknowns is ~10 GB of a 24 GB machine.
         "max_unknowns": Key(int, 1_000_000, "largest number of unknowns (all blocks, all "
                             "components) a scene may ask for", _count(1, 10 ** 12)),
-        # The default degree 2p+2 (4 or 6) already integrates these rational integrands to the
-        # discretization error; a triangle rule of degree q has ~(q/2+1)^2 points, so q = 30 is
-        # ~40x the default's assembly cost, and q = 100000 would need 2.5e9 points per cell.
+        # The default degree 2p+2 already integrates these rational integrands to the
+        # discretization error; a triangle rule of degree q has ~(q/2+1)^2 points.
         "max_quadrature_degree": Key(int, 30, "largest discretization.quadrature_degree",
                                      _count(1, 200)),
         "max_snapshots": Key(int, 1000, "most snapshot times in output.times (each writes "

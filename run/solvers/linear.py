@@ -1,10 +1,11 @@
 r"""Linear solvers of the Newton steps by name (``solver.linear``), as PETSc options under
 the solver's prefix. Any option can still be overridden from the command line
-(``-gf_fieldsplit_1_pc_type gamg``) or the scene's ``[petsc]`` table.
+(``-gf_fieldsplit_1_pc_type gamg``) or the scene's ``[petsc]`` table. The measurements behind
+the choices below are in docs/solvers.md and docs/scaling.md.
 
 "lu": GMRES on the Jacobian preconditioned by a MUMPS LU that is refreshed every few Newton
-iterations (solver.reuse_preconditioner), or plain LU. Robust at every step size; its cost
-grows like N^1.3-1.6 (docs/performance.md).
+iterations (solver.reuse_preconditioner), or plain LU. Robust at every step size. "lu-blr":
+the same with MUMPS's block-low-rank compression, a cheaper factorization in 2D.
 
 "fieldsplit-amg": a block preconditioner from the structure of the DAE. The state is
 y = (u, q | mu, aux): the differential blocks u, q (they carry a time derivative) and the
@@ -19,19 +20,15 @@ Jacobian of the primal flow, mu eliminated) is approximated by A - B diag(D)^-1 
 "selfp") and preconditioned by one V-cycle of algebraic multigrid (BoomerAMG from hypre, which
 both Debian PETSc builds have, else GAMG). Each application costs O(N).
 
-Where it holds (docs/solvers.md, docs/scaling.md): for a field on a fixed surface (y = q | mu)
-B = lambda M and C = -d2E/dq2, so S = shift M + lambda d2E/dq2 is symmetric positive and
-Laplace-like, eig(Sp^-1 S) lies in [0.6, 1.9], and one V-cycle gives 12-19 GMRES iterations
-from 10^4 to 6.4 10^5 unknowns at dt = 1e-4 and 0.1 on the flat rectangle (P1): "auto"
-takes it there (fieldsplit_wins; on the fixed sphere the AMG cycle degrades with refinement). With surface motion S is the reduced Jacobian in (u, q): at small steps
-shift M dominates and it works (15-22 iterations at dt = 1e-4), but at large steps it is
-indefinite in the material gauge (24 of 1024 eigenvalues negative at 16 x 16 cells, 66 at
-24 x 24; eig(Sp^-1 S) has negative real parts, 143 iterations even with an exact solve of
-Sp) and strongly non-symmetric in the others (upper: asymmetry 1.8, and BoomerAMG fails on
-Sp) -- ``python3 -m run.bench.schur_spectrum`` prints these numbers. No AMG cycle
-approximates such a matrix, so with surface motion "lu" stays the default and this solver is
-opt-in for runs with small steps. With P2 the Schur approximation holds but one BoomerAMG
-cycle does not (28-52 iterations flat, no convergence on the sphere at refinement 4).
+It holds for a field on a fixed surface (y = q | mu): B = lambda M and C = -d2E/dq2, so
+S = shift M + lambda d2E/dq2 is symmetric positive and Laplace-like, and on the flat rectangle
+one V-cycle keeps the GMRES iterations bounded under refinement: "auto" takes it there
+(fieldsplit_wins). With surface motion S is the reduced Jacobian in (u, q): at small steps
+shift M dominates and it works, but at large steps S is indefinite (material gauge) or
+strongly non-symmetric (the others) -- ``python3 -m run.bench.schur_spectrum`` prints its
+spectrum --, and no AMG cycle approximates such a matrix: with surface motion "lu" stays the
+default and this solver is opt-in for runs with small steps. With P2 the Schur approximation
+holds but one BoomerAMG cycle does not.
 """
 from __future__ import annotations
 
@@ -61,11 +58,9 @@ def _lu(problem) -> dict:
 
 
 #: relative tolerance of MUMPS's block-low-rank compression in "lu-blr": the factorization
-#: is then a preconditioner accurate to about this, which GMRES corrects (3 -> 3.5 Krylov
-#: iterations per Newton step on the 2D twist at 2.4 10^5 unknowns, the same energy to 3e-15)
+#: is then a preconditioner accurate to about this, which GMRES corrects
 BLR_TOLERANCE = 1e-5
-#: from this many unknowns "auto" compresses the LU in 2D (below, it does not pay: the
-#: whole moving 2D run at 6 10^4 unknowns took 129 s against 121 s for "lu")
+#: from this many unknowns "auto" compresses the LU in 2D (below, it does not pay)
 BLR_MIN_UNKNOWNS = 100_000
 
 
@@ -159,34 +154,25 @@ def fixed_field_only(problem) -> bool:
     """The structure on which the fieldsplit's Schur approximation holds at every step size:
     a field on a fixed 2D surface, y = (q | mu). Its Schur complement S = A - B D^-1 C is
     then shift M + lambda d2E/dq2 (B = lambda M, D = M), spectrally close to selfp's Sp: on
-    the flat rectangle a Laplace-like matrix for one AMG V-cycle, 11-13 GMRES iterations from
-    10^4 to 6.4 10^5 unknowns at dt = 0.1 (docs/scaling.md). With
-    surface motion (a u block) the reduced Jacobian in (u, q) is indefinite or non-symmetric
-    at large steps (python3 -m run.bench.schur_spectrum) and AMG does not apply."""
+    the flat rectangle a Laplace-like matrix for one AMG V-cycle. With surface motion (a u
+    block) the reduced Jacobian in (u, q) is indefinite or non-symmetric at large steps and
+    AMG does not apply."""
     return set(problem.names) == {"q", "mu"} and problem.surface.tdim == 2
 
 
-#: below this many unknowns times ranks "auto" keeps LU (docs/scaling.md, fixed flat
-#: rectangle, dt = 0.1). One MUMPS rank already runs its dense kernels on every core
-#: (OpenBLAS threads), so LU gains nothing from a second rank (0.94x at 6.4 10^5) while the
-#: fieldsplit gains 1.6x. One rank: LU 4.44 s/step against 4.58 at 1.6 10^5 unknowns, 23.3
-#: against 17.5 at 6.4 10^5 (and 5.8 against 3.2 kB per unknown); two ranks at 1.6 10^5: LU
-#: 4.03 against 2.91.
+#: below this many unknowns times ranks "auto" keeps LU (docs/scaling.md): one MUMPS rank
+#: already runs its dense kernels on every core (OpenBLAS threads), so LU gains nothing from
+#: a second rank while the fieldsplit does; the count is of unknowns x ranks
 AUTO_MIN_UNKNOWNS = 300_000
 
 
 def fieldsplit_wins(problem) -> bool:
     """Where "auto" takes the fieldsplit: fixed_field_only on the flat rectangle (m = 2), with
-    P1 elements, from AUTO_MIN_UNKNOWNS / ranks unknowns. On the fixed sphere the Schur approximation
-    holds (14-15 GMRES iterations with an exact solve of Sp at refinements 3-5) but the AMG
-    cycle on Sp degrades, 15, 20, 36 iterations at refinements 3, 4, 5 (BoomerAMG, also nodal,
-    and GAMG alike): the stiff part of Sp acts on the tangential components only, and its
-    near-kernel, normal fields f n_h with any f, is not smooth in the Cartesian components AMG
-    coarsens. There the fieldsplit is opt-in (and LU is 5x faster at 2.5 10^5 unknowns, growing
-    like N^1.11, docs/scaling.md). With P2 the
-    Schur approximation still holds (8-17 GMRES iterations with an exact solve of it) but one
-    BoomerAMG cycle on it does not: 28-52 iterations on the flat rectangle, and no
-    convergence in 400 on the fixed sphere at refinement 4 with dt = 0.1."""
+    P1 elements, from AUTO_MIN_UNKNOWNS / ranks unknowns. On the fixed sphere the Schur
+    approximation holds but the AMG cycle on Sp degrades with refinement: the stiff part of
+    Sp acts on the tangential components only, and its near-kernel, normal fields f n_h with
+    any f, is not smooth in the Cartesian components AMG coarsens; there the fieldsplit is
+    opt-in. With P2 the Schur approximation holds but one BoomerAMG cycle on it does not."""
     return (fixed_field_only(problem) and problem.degree == 1 and problem.m == 2
             and problem.describe()["dofs"] * problem.comm.size >= AUTO_MIN_UNKNOWNS)
 
@@ -194,8 +180,7 @@ def fieldsplit_wins(problem) -> bool:
 def resolve(scene, problem) -> str:
     """The linear solver a run uses: "auto" is "fieldsplit-amg" for a P1 field on the fixed
     flat rectangle from AUTO_MIN_UNKNOWNS / ranks unknowns (fieldsplit_wins), "lu-blr" for
-    other 2D problems from BLR_MIN_UNKNOWNS (on the moving 2D twist at 2.4 10^5 unknowns
-    1.16x faster per step than "lu", 4.66 against 5.40 s, and 21 % less memory), and "lu"
+    other 2D problems from BLR_MIN_UNKNOWNS (cheaper factorizations and less memory), and "lu"
     otherwise (with surface motion the fieldsplit loses at the large steps of adaptive runs,
     and in 1D the banded LU costs O(N) already)."""
     name = scene.solver.linear
