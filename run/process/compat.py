@@ -72,10 +72,6 @@ def dof_coordinates(V):
         return function_space(V.mesh, element(V.mesh, "Lagrange", deg)).tabulate_dof_coordinates()
 
 
-def mixed_element(elements):
-    if OLD:
-        return ufl.MixedElement(list(elements))
-    return basix.ufl.mixed_element(list(elements))
 
 
 def function_space(mesh, el):
@@ -138,9 +134,6 @@ def interpolation_points(V) -> np.ndarray:
     return ip() if callable(ip) else ip
 
 
-def ufl_degree(V) -> int:
-    d = V.ufl_element().degree
-    return d() if callable(d) else d
 
 
 def num_cells_local(mesh, ghosts: bool = False) -> int:

@@ -10,7 +10,6 @@ bookkeeping (``PetscOptionsLeftGet``) tells which of them no solver ever read.
 from __future__ import annotations
 
 import ctypes
-import difflib
 
 from petsc4py import PETSc
 
@@ -170,8 +169,3 @@ def blame(err: PETSc.Error, given: dict) -> str:
     if not hit:
         hit = [shown(k, v) for k, v in given.items()]
     return ", ".join(hit)
-
-
-def suggest(name: str, known) -> str:
-    close = difflib.get_close_matches(name, list(known), n=1)
-    return f"; did you mean {close[0]}?" if close else ""
