@@ -6,6 +6,7 @@ registries ``GAUGES`` and ``TIME_DERIVATIVES`` and the functions ``injected_gaug
 ``for order, fam in FAMILIES.items(): for name in fam.GAUGES``.
 """
 from .registry import Registry, UnknownName  # noqa: F401
+from .transport import consistent  # noqa: F401
 from . import scalar, tensor, vector  # noqa: F401
 
 FAMILIES = {0: scalar, 1: vector, 2: tensor}

@@ -64,7 +64,7 @@ from typing import Callable, Optional
 import ufl
 
 from .registry import Registry
-from .transport import (convective_term, identity, injected_gauge_term,  # noqa: F401
+from .transport import (consistent, convective_term, identity, injected_gauge_term,  # noqa: F401
                         minus_transpose, skew, zero)
 
 
@@ -130,7 +130,7 @@ PRESERVE_Q = ("material", "jaumann")
 
 def rate_mismatch(gauge: TensorTransport, time_derivative: TensorTransport, geo, q, V):
     r"""(Phi_1 - Psi_1) q + q (Phi_2 - Psi_2)^T (eq:dissipation_tensor), None if consistent."""
-    if gauge.name == time_derivative.name:
+    if consistent(gauge, time_derivative):
         return None
     G = geo.G(V)
     a, b = time_derivative.apply(G, q), gauge.apply(G, q)

@@ -33,3 +33,9 @@ def convective_term(time_derivative, geo, q, V):
     r"""Phi[X, V] q (Phi_1 q + q Phi_2^T for 2-tensors), or None for the material time
     derivative."""
     return time_derivative.apply(geo.G(V), q)
+
+
+def consistent(gauge, time_derivative) -> bool:
+    """A consistent pair: the time derivative matches the gauge (Phi = Psi), so that the flow
+    dissipates (eq:dissipation); the registries pair them by name."""
+    return gauge.name == time_derivative.name

@@ -31,7 +31,7 @@ from typing import Callable, Optional
 
 
 from .registry import Registry
-from .transport import (convective_term, identity, injected_gauge_term,  # noqa: F401
+from .transport import (consistent, convective_term, identity, injected_gauge_term,  # noqa: F401
                         minus_transpose, skew, zero)
 
 
@@ -74,7 +74,7 @@ def rate_mismatch_operator(gauge: VectorTransport, time_derivative: VectorTransp
 
     Zero for every consistent pair, by construction and not by cancellation in UFL.
     """
-    if gauge.name == time_derivative.name:
+    if consistent(gauge, time_derivative):
         return None
     G = geo.G(V)
     Phi, Psi = time_derivative.operator(G), gauge.operator(G)

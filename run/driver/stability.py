@@ -33,6 +33,7 @@ from dolfinx import fem
 
 from forms.fields import KINDS, Batched
 from forms.flow import wave_data
+from gauges import consistent
 from forms.system import linearization, state_rate_form
 from run.process import compat
 
@@ -102,7 +103,7 @@ class SymbolCheck:
         self.reduced = len(problem.surface.chart.fixed) > 0
         self.n_fixed = len(problem.surface.chart.fixed)
         self._cells = problem.blocks.cells
-        self.consistent = problem.gauge.name == problem.time_derivative.name
+        self.consistent = consistent(problem.gauge, problem.time_derivative)
 
     def worst(self):
         """(min over points and directions of min Re eig C(n) / |q|^2, (y1, y2) there).

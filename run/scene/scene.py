@@ -240,8 +240,10 @@ class Scene:
 
     @property
     def consistent(self) -> bool:
-        """Phi = Psi: the gauge and the time derivative of the same name (eq:dissipation)."""
-        return self.flow.gauge == self.flow.time_derivative
+        """Phi = Psi (gauges.consistent, eq:dissipation); a geometric flow has no pair and
+        dissipates."""
+        from gauges import consistent
+        return not self.has_field or consistent(self.gauge, self.time_derivative)
 
     @property
     def moving(self) -> bool:
