@@ -86,3 +86,44 @@ def test_expression_vectorised_over_points():
 def test_expression_rejects_anything_else(text):
     with pytest.raises(ExpressionError):
         Expression(text)
+
+
+# -- the typed scene --------------------------------------------------------------------------
+def test_scene_sections_are_the_schemas_keys():
+    """One source of keys: each frozen section has exactly the schema's keys, in its order."""
+    import dataclasses
+    from run.scene.scene import SECTIONS
+    from run.scene.schema import SCHEMA
+    assert set(SCHEMA) == set(SECTIONS) | {"terms", "petsc"}
+    for name, section in SECTIONS.items():
+        assert [f.name for f in dataclasses.fields(section)] == list(SCHEMA[name]), name
+
+
+def test_a_validated_scene_is_frozen_typed_and_says_what_it_is():
+    import dataclasses
+    from forms.fields import KINDS
+    from gauges import FAMILIES
+    s = scene_mod.load(ROOT / "run/scenes/flat_twist_1d.toml", ["flow.time_derivative=upper"])
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.flow.gauge = "upper"
+    with pytest.raises(TypeError, match="typed"):
+        s["flow"]
+    assert s.flat and not s.closed and s.m == 2 and s.reduced and s.moving
+    assert s.field_kind is KINDS["vector"]
+    assert s.gauge is FAMILIES[1].GAUGES["material"]
+    assert s.time_derivative is FAMILIES[1].TIME_DERIVATIVES["upper"] and not s.consistent
+    assert s.active_terms == ("frank_oseen", "double_well")
+    assert not s.matrix_free and s.preconditioner == "exact" and s.quadrature_degree == 4
+    assert scene_mod.validate(s.as_dict()) == s
+    c = scene_mod.load(ROOT / "run/scenes/sphere_fo_helfrich.toml")
+    assert c.closed and c.m == 3 and not c.reduced and c.consistent and c.matrix_free
+    assert c.active_terms == ("frank_oseen", "extrinsic", "double_well", "helfrich")
+    assert [b for b, _, _ in c.model().block_list()] == ["u", "q", "mu", "nh", "Ln", "H"]
+    assert c.unknowns_per_node == 18 and c.nodes == 642
+    q = scene_mod.validate({"surface": {"kind": "sphere"}, "field": {"kind": "qtensor"}})
+    assert q.preconditioner == "geometry-frozen"      # (the kind asks for it on a moving surface)
+    assert scene_mod.with_changes(q, {"flow": {"motion": "none"}}).preconditioner == "exact"
+    g = scene_mod.validate({"surface": {"kind": "sphere"}, "field": {"kind": "none"},
+                            "energy": {"sigma": 1.0}})
+    assert not g.has_field and g.gauge is None and g.consistent and g.active_terms == (
+        "surface_tension",)
