@@ -16,6 +16,8 @@ import math
 
 import numpy as np
 
+from forms.fields.base import pad3  # noqa: F401  (ParaView's three components)
+
 VTK_LINE, VTK_TRIANGLE, VTK_QUAD = 3, 5, 9
 
 # Linear sub-cells of a Lagrange cell, in basix's dof order (vertices, then edge midpoints:
@@ -203,9 +205,3 @@ def _fmt(v):
     if isinstance(v, float):
         return repr(v)
     return v
-
-
-def pad3(a: np.ndarray) -> np.ndarray:
-    out = np.zeros((len(a), 3))
-    out[:, : a.shape[1]] = a
-    return out
