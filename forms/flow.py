@@ -44,7 +44,8 @@ import ufl
 
 from . import auxiliary
 from .geometry import SurfaceGeometry
-from .variations import Blocks, partial
+from .observers import Material, transport
+from .variations import Blocks, partial, partial_along
 
 MOTIONS = ("full", "normal", "none")
 #: beta of the "normal" metric <V, W> + beta <P V, P W> (tangential velocity ~ 1/beta)
@@ -68,26 +69,44 @@ class FlowModel:
     # "exact": the preconditioner is the Jacobian; "geometry-frozen": the Jacobian of the
     # residual with the field energy's dependence on the geometry frozen (preconditioner_rows)
     preconditioner: str = "exact"
+    # the observer parameterization (forms.observers): who the mesh nodes are
+    observer: object = Material()
+    curved: bool = False                # a surface in R^3 (its mesh can move normally)
 
     @classmethod
     def of(cls, energy, kind, gauge, time_derivative, motion: str, m: int, curved: bool,
-           preconditioner: str = "exact", fixed_normal=None) -> "FlowModel":
+           preconditioner: str = "exact", fixed_normal=None, observer=None) -> "FlowModel":
         """The model of a field of ``kind`` (None: a geometric flow) with this energy: the
         auxiliary unknowns that carry curvature where the energy needs them on a curved
-        surface (forms.auxiliary.providers)."""
-        aux = auxiliary.providers(energy.needs, motion != "none") if curved else []
+        surface (forms.auxiliary.providers), and those the observer's mesh rule reads."""
+        observer = Material() if observer is None or motion == "none" else observer
+        needs = set(energy.needs) | (set(observer.needs) if motion != "none" else set())
+        aux = auxiliary.providers(needs, motion != "none") if curved else []
         return cls(energy=energy, kind=kind, gauge=gauge, time_derivative=time_derivative,
                    motion=motion, m=m, fixed_normal=fixed_normal, aux=tuple(aux),
-                   preconditioner=preconditioner)
+                   preconditioner=preconditioner, observer=observer, curved=curved)
 
     @property
     def field(self) -> bool:
         return self.kind is not None
 
+    @property
+    def material(self) -> bool:
+        """Mesh nodes are material points (V_m = udot)."""
+        return self.observer.material
+
+    @property
+    def velocity_block(self) -> str | None:
+        """The block whose test function carries the momentum balance <V_m, W>_M + ...:
+        "u" for the material observer, "V" otherwise (None without motion)."""
+        if self.motion == "none":
+            return None
+        return "u" if self.material else "V"
+
     def block_list(self):
         out = []
         if self.motion != "none":
-            out.append(("u", self.m, "displacement X - Y"))
+            out += self.observer.blocks(self.m, self.curved)
         if self.field:
             k = self.kind.size(self.m)
             out += [("q", k, f"{self.kind.description}, Cartesian components"),
@@ -113,6 +132,7 @@ class FlowForms:
     model: FlowModel
     by_block: dict                  # block name -> the part of F tested in that block
     by_block_pc: dict | None = None  # the geometry-frozen rows (preconditioner_rows)
+    y: object = None                # the state the forms are built on
 
 
 def metric(model: FlowModel, geo, V, W):
@@ -150,24 +170,63 @@ def _lagrangian(model, geo, parts, q, E):
     return L
 
 
+def material_velocity(parts, rates):
+    """V_m: the rate of the material displacement, or the V block of an observer."""
+    return parts["V"] if "V" in parts else rates["u"]
+
+
+def relative_velocity(parts, rates):
+    """w = V_m - V_o of an observer (None for the material one)."""
+    if "V" not in parts:
+        return None
+    return parts["V"] - rates["u"] if "u" in rates else parts["V"]
+
+
+def force(model, geo, L, y, blocks, parts, q, W, v=None, test_block=None):
+    r"""f[W] of the momentum balance (the injected gauge term is added by the caller).
+
+    Material observer: dL/dX|_partial[W]. Other observers (forms.observers): the shape
+    derivative in the normal part of W and the observer-invariant form of the tangential
+    force, f[W] = dL/dX|_partial[(n . W) n] - <mu, nabla_W q> (nabla_W sees the tangential
+    part of W only): the same force in the continuum, and the one whose tangential coupling
+    to the field's transport is skew, so that the energy law holds up to the normal
+    velocity's projection error only (energy_rate_terms)."""
+    if model.material:
+        return partial(L, y, blocks, u=W)
+    f = None
+    if "u" in parts:
+        f = partial_along(L, y, blocks, "u", geo.normal_part, W, v, test_block)
+    if q is not None:
+        kind, m = model.kind, model.m
+        mu = kind.value(parts["mu"], m)
+        t = -ufl.inner(mu, transport(kind, geo, q, W)) * geo.dA
+        f = t if f is None else f + t
+    return f
+
+
 def _field_rows(rows, model, geo, parts, rates, tests, q, lam, active):
     """The field's terms: the injected gauge term in the u-row, <D_t q + lambda mu, r> and
     <mu, s> (eq:L2Grad_weak, eq:time_derivatives_vector and their tensor forms)."""
     kind, m, fam, dA = model.kind, model.m, model.kind.family, geo.dA
-    u_test = tests.get("u")
+    vb = model.velocity_block
     mu = kind.value(parts["mu"], m)
     r, s = kind.value(tests["q"], m), kind.value(tests["mu"], m)
-    if u_test is not None:
-        inj = fam.injected_gauge_term(model.gauge, geo, mu, q, u_test)
+    if vb is not None:
+        inj = fam.injected_gauge_term(model.gauge, geo, mu, q, tests[vb])
         if inj is not None:
-            rows.add("u", lam * inj * dA)
+            rows.add(vb, lam * inj * dA)
             active.append(f"gauge term lambda <mu, Psi[W] q>, Psi of the {model.gauge.label}")
     Dq = kind.value(rates["q"], m)
-    if u_test is not None:
-        conv = fam.convective_term(model.time_derivative, geo, q, rates["u"])
+    if vb is not None:
+        conv = fam.convective_term(model.time_derivative, geo, q,
+                                   material_velocity(parts, rates))
         if conv is not None:
             Dq = Dq - conv
             active.append(f"-Phi[V] q of the {model.time_derivative.label}")
+        w = relative_velocity(parts, rates)
+        if w is not None:
+            Dq = Dq + transport(kind, geo, q, w)
+            active.append("transport nabla_w q by the relative velocity w = V_m - V_o")
     ndot = rates.get("nh")       # d/dt n_h (None on a fixed surface)
     corr = None if ndot is None else kind.tangency_correction(q, geo.n_field, ndot)
     if corr is not None:
@@ -205,19 +264,31 @@ def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
     L = _lagrangian(model, geo, parts, q, E)
     rows = _Rows()
     # lambda dL/dX|_partial[W] - dL/dq[s], both from ufl.derivative
-    if u is not None:
-        rows.add("u", lam * partial(L, y, blocks, u=tests["u"]))
+    vb = model.velocity_block
+    if vb is not None:
+        f = force(model, geo, L, y, blocks, parts, q, tests[vb], v, vb)
+        if f is not None:
+            rows.add(vb, lam * f)
     if q is not None:
         rows.add("mu", -partial(L, y, blocks, q=tests["mu"]))
-    if u is not None:
-        rows.add("u", metric(model, geo, rates["u"], tests["u"]) * geo.dA)
+    if vb is not None:
+        rows.add(vb, metric(model, geo, material_velocity(parts, rates), tests[vb]) * geo.dA)
         active.append("<V, W> (L2 metric on S for the surface velocity)" if model.motion == "full"
                       else f"<V, W> + {model.normal_penalty:g} <P V, P W> (normal motion: "
                       "tangential velocity penalized)")
+        if not model.material:
+            active.append(model.observer.describe())
+            if u is None:
+                active.append("force -<mu, nabla_W q> (observer-invariant form on the fixed "
+                              "grid)")
+    if vb == "V" and u is not None:
+        rows.add("u", ufl.inner(rates["u"], tests["u"]) * geo.dA
+                 - model.observer.mesh_velocity(geo, parts["V"], tests["u"]))
+        active.append("mesh rule <udot - V_o[V_m], Z>")
     if q is not None:
         _field_rows(rows, model, geo, parts, rates, tests, q, lam, active)
     for n, _, desc in names:
-        if n not in ("u", "q", "mu"):
+        if n not in ("u", "q", "mu", "V"):
             rows.add(n, partial(L, y, blocks, **{n: tests[n]}))
             active.append(f"algebraic: dL/d{n} = 0 ({desc})")
     pc_rows = None
@@ -229,7 +300,7 @@ def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
     return FlowForms(geo=geo, blocks=blocks, F=rows.F, energy=E,
                      energy_terms=energy.term_forms(geo, q), active=active, lagrangian=L,
                      parts=parts, rates=rates, model=model, by_block=rows.by_block,
-                     by_block_pc=pc_rows)
+                     by_block_pc=pc_rows, y=y)
 
 
 def preconditioner_rows(mesh, chart, model, blocks, y, y_frozen, rates, tests, by_block, geo,
@@ -286,34 +357,63 @@ def preconditioner_rows(mesh, chart, model, blocks, y, y_frozen, rates, tests, b
 
 
 def velocity_functional(flow: FlowForms, W, mobility, y):
-    r"""-lambda ( dL/dX|_partial[W] + <mu, Psi[W] q> ): the right-hand side of <V, W>_M for
-    the semi-discrete velocity V = -lambda grad_L2 E at the state y (W a test function of the
-    displacement space)."""
+    r"""-lambda ( f[W] + <mu, Psi[W] q> ): the right-hand side of <V, W>_M for the
+    semi-discrete material velocity V = -lambda grad_L2 E at the state y (W a test function of
+    the displacement space; f the force of the observer, see ``force``)."""
     geo, parts, model = flow.geo, flow.parts, flow.model
-    L = -mobility * partial(flow.lagrangian, y, flow.blocks, u=W)
-    if "q" in parts:
-        kind, m = model.kind, model.m
+    kind, m = model.kind, model.m
+    q = kind.value(parts["q"], m) if "q" in parts else None
+    f = force(model, geo, flow.lagrangian, y, flow.blocks, parts, q, W)
+    L = None if f is None else -mobility * f
+    if q is not None:
         inj = kind.family.injected_gauge_term(model.gauge, geo, kind.value(parts["mu"], m),
-                                              kind.value(parts["q"], m), W)
+                                              q, W)
         if inj is not None:
-            L += -mobility * inj * geo.dA
+            L = -mobility * inj * geo.dA if L is None else L - mobility * inj * geo.dA
     return L
 
 
-def energy_rate_terms(flow: FlowForms, V, ndot=None):
-    r"""Forms of the energy law at a state with surface velocity V (a Function, or None on a
-    fixed surface) and normal-field rate ``ndot`` (d/dt n_h, a Function, or None):
+def mesh_velocity_functional(flow: FlowForms, V, Z):
+    """<V_o[V_m], Z> of the observer's mesh rule at the state (None for the material observer
+    and on the fixed flat grid)."""
+    if flow.model.material or "u" not in flow.parts:
+        return None
+    return flow.model.observer.mesh_velocity(flow.geo, V, Z)
+
+
+def energy_rate_terms(flow: FlowForms, V, ndot=None, Vo=None, constraints=(), arg=None):
+    r"""Forms of the energy law at a state with material velocity V (a Function, or None on a
+    fixed surface), normal-field rate ``ndot`` (d/dt n_h, a Function, or None) and, for an
+    observer, the mesh velocity ``Vo`` (a Function; None on the fixed flat grid):
 
     ``V2``  = <V, V>_M, ``mu2`` = ||P_h mu||^2,
     ``extra`` = <mu, (Phi - Psi)[X, V] q>  (None for consistent pairs),
     ``tangency`` = -<q . d/dt n^, n^ . mu> (None where there is no normal field rate),
+    ``observer`` = dL/dX|_partial[d] + sum_i c_i dQ_i[d] + <mu, nabla_d q>,
+    d = Vo - (n . V) n, the observer defect of a moving observer mesh: the mesh velocity's
+    departure from the normal velocity (its projection error, and the ALE smoothing;
+    forms.observers; ``constraints`` the pairs (c_i, Q_i) of the global constraints, ``arg``
+    an argument of the displacement's shape to differentiate along),
     so that dissipation = V2/lambda + lambda mu2 and the predicted rate is
-    -dissipation + extra + tangency (eq:dissipation).
+    -dissipation + extra + tangency + observer (eq:dissipation).
     """
     geo, parts, model = flow.geo, flow.parts, flow.model
-    out = {"V2": None, "mu2": None, "extra": None, "tangency": None}
+    out = {"V2": None, "mu2": None, "extra": None, "tangency": None, "observer": None}
     if V is not None:
         out["V2"] = metric(model, geo, V, V) * geo.dA
+    if V is not None and Vo is not None and not model.material:
+        # d = V_o - N V: dL/dX[d] + sum_i c_i dQ_i[d] + <mu, nabla_{V_o} q> (the derivation
+        # in forms.observers; nabla sees the tangential part only)
+        d = Vo - geo.normal_part(V)
+        along = (lambda E: partial_along(E, flow.y, flow.blocks, "u", lambda W: d, arg))
+        O = along(flow.lagrangian)
+        for c, Q in constraints:
+            O = O + c * along(Q)
+        if "q" in parts:
+            kind, m = model.kind, model.m
+            O = O + ufl.inner(kind.value(parts["mu"], m),
+                              transport(kind, geo, kind.value(parts["q"], m), Vo)) * geo.dA
+        out["observer"] = O
     if "q" not in parts:
         return out
     kind, m = model.kind, model.m

@@ -233,6 +233,14 @@ class SurfaceGeometry:
         G = self.tangential_left(self.grad_S(W))
         return G if self.normal_field is None else G * self.P_field
 
+    def normal_part(self, W):
+        """(n_h . W) n_h with the continuous normal field (the cell's n without one; None in
+        codimension 0, where nothing is normal)."""
+        if self.codim == 0:
+            return None
+        n = self.normal_field if self.normal_field is not None else self.n
+        return ufl.dot(W, n) * n
+
     def tangential_left(self, T):
         return T if self.codim == 0 else self.P_field * T
 

@@ -26,7 +26,8 @@ import ufl
 from ufl.algorithms import expand_derivatives
 
 from . import flow as flow_mod
-from .variations import partial
+from .observers import transport
+from .variations import partial, partial_along
 
 
 @dataclass(frozen=True)
@@ -39,7 +40,8 @@ class ProblemForms:
     J: list                      # Jacobian kernels (rows), summed into one matrix
     exact_jacobian: bool         # False: J is the geometry-frozen preconditioner
     Q: list                      # constrained quantities Q_i (scalar forms)
-    dQ: list                     # dQ_i/dX in the u-block of the state's test function
+    dQ: list                     # dQ_i/dX[W], W the test function of the momentum row
+    dQ_cols: list                # dQ_i/dX[du] (the Jacobian's columns; = dQ for material)
     energy_terms: dict           # name -> scalar form (energy.csv's E_<name>)
     aux: dict                    # name -> form: masses, projections' right-hand sides
     rates: dict                  # V2, mu2, extra, tangency (eq:dissipation), where defined
@@ -60,27 +62,35 @@ def _jacobian_rows(rows: dict, y, ydot, dy, shift) -> list:
 
 
 def problem_forms(mesh, chart, model, W, Vc, Vf, y, ydot, lam, shift, c, constraints,
-                  quadrature_degree: int, V=None, ndot=None, y_frozen=None) -> ProblemForms:
+                  quadrature_degree: int, V=None, ndot=None, y_frozen=None,
+                  Vo=None) -> ProblemForms:
     """The forms of a model (forms.flow.FlowModel) on its state space W (y, ydot), the
     block space Vc (m components: u, n_h, H_v and the velocity V, the normal rate ndot) and
     the field's block space Vf; ``lam``, ``shift``, ``c`` are Constants (the mobility, TS's
     shift, the constraints' multipliers), y_frozen the state of the last preconditioner
-    assembly (geometry-frozen)."""
+    assembly (geometry-frozen), ``V``/``Vo`` the Functions of the material and the mesh
+    velocity at a state (for the energy law; Vo is V for the material observer)."""
     v, dy = ufl.TestFunction(W), ufl.TrialFunction(W)
     flow = flow_mod.flow_forms(mesh, chart, model, y, ydot, v, lam, quadrature_degree,
                                y_frozen=y_frozen)
     geo, blocks, names = flow.geo, flow.blocks, flow.blocks.names
     Q = [cst.form(geo) for cst in constraints]
-    u_test = blocks.split(v).get("u")
-    dQ = [partial(q, y, blocks, u=u_test) for q in Q]
+    tests = blocks.split(v)
+    vb = model.velocity_block
+    # the constraints' forces: in the normal part of W for an observer (forms.flow.force)
+    if vb is None or model.material:
+        dQ = [partial(q, y, blocks, u=tests[vb]) for q in Q] if vb else []
+    else:
+        dQ = [partial_along(q, y, blocks, "u", geo.normal_part, tests[vb], v, vb) for q in Q]
+    dQ_cols = dQ if vb == "u" else [partial(q, y, blocks, u=tests["u"]) for q in Q]
     F = flow.F
     rows = dict(flow.by_block)
     pc_rows = dict(flow.by_block_pc) if flow.by_block_pc else None
     for ci, dq in zip(c, dQ):
         F = F + lam * ci * dq
-        rows["u"] = rows["u"] + lam * ci * dq
+        rows[vb] = rows[vb] + lam * ci * dq
         if pc_rows is not None:
-            pc_rows["u"] = pc_rows["u"] + lam * ci * dq
+            pc_rows[vb] = pc_rows[vb] + lam * ci * dq
     if geo.codim == 0:
         J = [ufl.derivative(F, y, dy) + shift * ufl.derivative(F, ydot, dy)]
     else:
@@ -89,24 +99,30 @@ def problem_forms(mesh, chart, model, W, Vc, Vf, y, ydot, lam, shift, c, constra
     m, kind = model.m, model.kind
     w, z = ufl.TestFunction(Vc), ufl.TrialFunction(Vc)
     aux = {"mass": ufl.inner(z, w) * geo.dA}
-    if "u" in names:
+    if vb is not None:
         L_V = flow_mod.velocity_functional(flow, w, lam, y)
         for ci, q in zip(c, Q):
-            L_V = L_V - lam * ci * partial(q, y, blocks, u=w)
+            L_V = L_V - lam * ci * (partial(q, y, blocks, u=w) if model.material else
+                                    partial_along(q, y, blocks, "u", geo.normal_part, w))
+        if L_V is None:
+            L_V = ufl.inner(ufl.zero(m), w) * geo.dA
         aux["L_V"] = L_V
         if model.motion == "normal":
             aux["mass_V"] = flow_mod.metric(model, geo, z, w) * geo.dA
+        L_mesh = flow_mod.mesh_velocity_functional(flow, V, w)
+        if L_mesh is not None:
+            aux["L_mesh"] = L_mesh
     if "q" in names:
         wf, zf = ufl.TestFunction(Vf), ufl.TrialFunction(Vf)
         aux["L_mu"] = partial(flow.lagrangian, y, blocks, q=wf)
         aux["mass_f"] = ufl.inner(kind.value(zf, m), kind.value(wf, m)) * geo.dA
-    aux.update(_auxiliary_rhs(flow, y, w, V, m, mesh.topology.dim))
+    aux.update(_auxiliary_rhs(flow, y, w, Vo if Vo is not None else V, m, mesh.topology.dim))
     curved_surface = m == 3 and mesh.topology.dim == 2
     return ProblemForms(
-        flow=flow, F=F, J=J, exact_jacobian=pc_rows is None, Q=Q, dQ=dQ,
+        flow=flow, F=F, J=J, exact_jacobian=pc_rows is None, Q=Q, dQ=dQ, dQ_cols=dQ_cols,
         energy_terms=flow.energy_terms, aux=aux,
-        rates={k: a for k, a in flow_mod.energy_rate_terms(flow, V, ndot).items()
-               if a is not None},
+        rates={k: a for k, a in flow_mod.energy_rate_terms(
+            flow, V, ndot, Vo, list(zip(c, Q)), w).items() if a is not None},
         area=1.0 * geo.dA if m == 3 else None,
         volume=geo.vector_integral(geo.X / 3.0) if curved_surface and geo.codim == 1 else None,
         orientation=geo.orientation if "u" in names else None,
@@ -115,7 +131,7 @@ def problem_forms(mesh, chart, model, W, Vc, Vf, y, ydot, lam, shift, c, constra
 
 def _auxiliary_rhs(flow, y, w, V, m: int, tdim: int) -> dict:
     """Right-hand sides that set the auxiliary blocks consistently at t = 0 (and the normal
-    field's rate for the energy law), and the nodal normal and mean curvature of any curved
+    field's rate for the energy law, along the mesh velocity V), and the nodal normal and mean curvature of any curved
     surface for the output."""
     geo, parts, blocks = flow.geo, flow.parts, flow.blocks
     out = {}
@@ -136,9 +152,10 @@ def _auxiliary_rhs(flow, y, w, V, m: int, tdim: int) -> dict:
     return out
 
 
-def state_rate_form(flow, V, Vf, lam):
-    r"""<-lambda mu + Phi[V] q, r> for r in the field's block space Vf: with the kind's mass
-    matrix, the material rate of q at a state with surface velocity V (F_q = 0 solved for
+def state_rate_form(flow, V, Vf, lam, Vo=None):
+    r"""<-lambda mu + Phi[V] q - nabla_w q, r> for r in the field's block space Vf: with the
+    kind's mass matrix, the rate of q at the mesh nodes at a state with material velocity V
+    (w = V - Vo the relative velocity of an observer, forms.observers; F_q = 0 solved for
     qdot on a flat scene; mu's rate does not enter F). For the spectrum of the linearized
     flow (run.driver.stability)."""
     model, parts = flow.model, flow.parts
@@ -148,6 +165,8 @@ def state_rate_form(flow, V, Vf, lam):
     conv = kind.family.convective_term(model.time_derivative, flow.geo, q, V)
     if conv is not None:
         rhs = rhs + conv
+    if not model.material:
+        rhs = rhs - transport(kind, flow.geo, q, V if Vo is None else V - Vo)
     return ufl.inner(rhs, kind.value(ufl.TestFunction(Vf), m)) * flow.geo.dA
 
 

@@ -52,3 +52,25 @@ def partial(E, y, blocks: Blocks, **directions):
     """sum over the named blocks b of dE/db[direction_b] (a form of one rank higher than E
     when the directions are arguments)."""
     return ufl.derivative(E, y, blocks.embed(**directions))
+
+
+
+def partial_along(E, y, blocks: Blocks, block: str, direction_of, W, v=None, test_block=None):
+    r"""dE/d(block)[direction_of(W)] for a direction that is an expression of the argument
+    W (e.g. its normal part (n_h . W) n_h).
+
+    UFL's Gateaux derivative differentiates along arguments only (it needs the gradient of
+    the direction as that of a terminal): differentiate along W, then substitute the
+    expression in the result. W is an argument of the block's shape, or (with ``v`` and
+    ``test_block``) the ``test_block`` part of the state's mixed argument v, whose other
+    components are left as they are."""
+    from ufl.algorithms import expand_derivatives
+    F = expand_derivatives(ufl.derivative(E, y, blocks.embed(**{block: W})))
+    D = direction_of(W)
+    if v is None:
+        return expand_derivatives(ufl.replace(F, {W: D}))
+    comps = [v[i] for i in range(blocks.size)]
+    o = blocks.offsets[test_block]
+    for i in range(blocks.sizes[test_block]):
+        comps[o + i] = D[i]
+    return expand_derivatives(ufl.replace(F, {v: ufl.as_vector(comps)}))

@@ -146,9 +146,11 @@ def set_state_rate(problem):
     p = problem
     p.energy_law()  # computes p.V
     qdot = fem.Function(p.Vf)
-    p.mass_f.solve(compat.compile_form(state_rate_form(p.flow, p.V, p.Vf, p.lam)), qdot)
+    Vo = p.mesh_velocity()
+    p.mass_f.solve(compat.compile_form(state_rate_form(p.flow, p.V, p.Vf, p.lam, Vo)), qdot)
     ydot = np.zeros_like(p.ydot.x.array)
-    ydot[p.maps["u"]] = p.V.x.array
+    if Vo is not None:
+        ydot[p.maps["u"]] = Vo.x.array
     ydot[p.maps["q"]] = qdot.x.array
     p.ydot.x.array[:] = ydot
     p.ydot.x.scatter_forward()

@@ -19,6 +19,7 @@ def columns(problem) -> list[str]:
     return (BASE_COLUMNS + [f"E_{t.name}" for t in problem.energy]
             + [f"E_{c.name}" for c in problem.constraints] + TAIL_COLUMNS
             + (["tangency_rate"] if problem.has_tangency_rate else [])
+            + (["observer_rate"] if problem.has_observer_rate else [])
             + list(problem.geometry_measures()))
 
 
@@ -58,8 +59,9 @@ class TimeLoop:
         row = {"t": t, "dt": dt, "energy": E["energy"], "dissipation": law["dissipation"],
                "rate_predicted": law["rate_predicted"], "gauge_rate": law["gauge_rate"],
                "newton_iterations": newton, "rejected_steps": rejected, "orientation_min": omin}
-        if "tangency_rate" in law:
-            row["tangency_rate"] = law["tangency_rate"]
+        for k in ("tangency_rate", "observer_rate"):
+            if k in law:
+                row[k] = law[k]
         row.update(self.problem.geometry_measures())
         if prev is not None and dt > 0:
             row["rate_measured"] = (E["energy"] - prev["energy"]) / dt

@@ -73,13 +73,18 @@ class GradientFlow:
         self.Vc = self._space(m)
         kf = dict((n, k) for n, k, _ in self.block_info).get("q", m)
         self.Vf = self.Vc if kf == m else self._space(kf)
-        self.V = fem.Function(self.Vc, name="V") if "u" in names else None  # surface velocity
+        # the material velocity V_m and, for an observer whose mesh moves, the mesh velocity
+        # V_o at a state (the energy law, forms.observers)
+        self.V = fem.Function(self.Vc, name="V") \
+            if model.velocity_block is not None else None
+        self.Vo = fem.Function(self.Vc, name="V_o") \
+            if not model.material and "u" in names else None
         self.ndot = fem.Function(self.Vc, name="ndot") if "nh" in names else None
 
         self.ufl = problem_forms(mesh, surface.chart, model, self.W, self.Vc, self.Vf, self.y,
                                  self.ydot, self.lam, self.shift, self.c, self.constraints,
                                  quadrature_degree, V=self.V, ndot=self.ndot,
-                                 y_frozen=self.y_frozen)
+                                 y_frozen=self.y_frozen, Vo=self.Vo)
         self.flow = self.ufl.flow
         self.geo = self.flow.geo
         self.exact_jacobian = self.ufl.exact_jacobian
@@ -122,13 +127,25 @@ class GradientFlow:
     # -- the residual and its Jacobian (run.solvers.stepper) -----------------------------------
     @property
     def dQ_forms(self) -> list:
-        """dQ_i/dX in the u-block of the state's test function (UFL): the rank-one vectors
-        of the constraints' Jacobian."""
+        """dQ_i/dX[W] with W the test function of the momentum row (UFL): the rank-one
+        vectors of the constraints' Jacobian (its rows)."""
         return self.ufl.dQ
+
+    @property
+    def dQ_cols(self) -> list:
+        """dQ_i/dX[du] (UFL): the rank-one parts' columns (the observer's mesh displacement;
+        the same vectors as dQ_forms for the material observer)."""
+        return self.ufl.dQ_cols
 
     @property
     def has_tangency_rate(self) -> bool:
         return "tangency" in self.ufl.rates
+
+    @property
+    def has_observer_rate(self) -> bool:
+        """The energy law has the observer defect of a moving observer mesh
+        (forms.observers)."""
+        return "observer" in self.ufl.rates
 
     def create_jacobian(self):
         return fem_petsc.create_matrix(self.J_parts[0])
@@ -173,6 +190,12 @@ class GradientFlow:
         if "Ln" in self.names:
             self.blocks.set_block("Ln", np.zeros_like(self.block("Ln")))
             self._project_block("Ln", "rhs_Ln")
+        if "V" in self.names:
+            # the constraints' multipliers are 0 at t = 0 (Q = Q0), before their targets are set
+            if all(cst.target is not None for cst in self.constraints):
+                self.measures.update_constraints()
+            self.mass_V.solve(self.forms["L_V"], self.V)
+            self.blocks.set_block("V", self.V.x.array.reshape(-1, self.m))
 
     def velocity(self):
         """V = -lambda grad_L2 E at the state (a mass solve in the flow's metric), and the
@@ -180,24 +203,41 @@ class GradientFlow:
         if self.V is None:
             return None
         self.measures.update_constraints()
-        self.mass_V.solve(self.forms["L_V"], self.V)
+        if "V" in self.names:
+            # an observer: V_m is a block of the state (solved with it), the mesh velocity
+            # V_o[V_m] the observer's rule (forms.observers)
+            self.V.x.array[:] = self.block("V").reshape(-1)
+            self.V.x.scatter_forward()
+            if self.Vo is not None:
+                self.mass.solve(self.forms["L_mesh"], self.Vo)
+        else:
+            self.mass_V.solve(self.forms["L_V"], self.V)
         if self.ndot is not None:
             self.mass.solve(self.forms["rhs_ndot"], self.ndot)
         return self.V
 
+    def mesh_velocity(self):
+        """The velocity of the mesh nodes at the state (V_o of an observer, V for the
+        material one, None on a fixed grid; after ``velocity``)."""
+        if not self.has("u"):
+            return None
+        return self.Vo if self.Vo is not None else self.V
+
     def energy_law(self) -> dict:
         """Semi-discrete energy law at the state (eq:dissipation):
         dissipation = <V, V>_M/lambda + lambda ||P_h mu||^2 and
-        rate_predicted = -dissipation + <mu, (Phi - Psi)[V] q> + tangency defect,
-        with V = -lambda dE/dX."""
+        rate_predicted = -dissipation + <mu, (Phi - Psi)[V] q> + tangency defect
+        + observer defect (forms.observers), with V = -lambda dE/dX the material velocity."""
         self.velocity()
         r = self.measures.law_rates()
         lam = self.mobility_value
         diss = r["V2"] / lam + lam * r["mu2"]
         out = {"dissipation": diss, "gauge_rate": r["extra"],
-               "rate_predicted": -diss + r["extra"] + r["tangency"]}
+               "rate_predicted": -diss + r["extra"] + r["tangency"] + r["observer"]}
         if self.has_tangency_rate:
             out["tangency_rate"] = r["tangency"]
+        if self.has_observer_rate:
+            out["observer_rate"] = r["observer"]
         return out
 
     def normal_and_curvature(self):

@@ -124,7 +124,7 @@ class Measurements:
         normal defect's rate) at the state whose V and ndot were solved for; 0 where the
         model has no such part."""
         return {k: self.scalar(self.rates[k]) if k in self.rates else 0.0
-                for k in ("V2", "mu2", "extra", "tangency")}
+                for k in ("V2", "mu2", "extra", "tangency", "observer")}
 
     # -- the state ------------------------------------------------------------------------------
     def ranges(self) -> dict:

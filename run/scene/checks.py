@@ -229,6 +229,18 @@ def _motion_checks(s: dict, flat: bool, changed: set):
         raise InputError("solver.preconditioner = \"geometry-frozen\" is a preconditioner for "
                          "the matrix-free operator only; set solver.jacobian = \"matrix-free\" "
                          "(or use solver.preconditioner = \"exact\")")
+    if f["observer"] != "material":
+        if f["motion"] == "none":
+            raise InputError(f"flow.observer = \"{f['observer']}\" on a fixed surface "
+                             "(flow.motion = \"none\"): nothing moves, there is no observer "
+                             "to choose (remove flow.observer)")
+        if s["solver"]["preconditioner"] == "geometry-frozen":
+            raise InputError(f"solver.preconditioner = \"geometry-frozen\" is built for the "
+                             f"material observer only; with flow.observer = "
+                             f"\"{f['observer']}\" use solver.preconditioner = \"exact\"")
+    if ("flow", "ale_time") in changed and f["observer"] != "ale":
+        raise InputError("flow.ale_time is set but flow.observer is not \"ale\" (it is the "
+                         "ALE mesh smoothing's relaxation time)")
     c = s["constraints"]
     if ("constraints", "stiffness") in changed and not (c["area"] or c["volume"]):
         raise InputError("constraints.stiffness is set but neither constraints.area nor "

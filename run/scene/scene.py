@@ -82,6 +82,8 @@ class FlowSection:
     mobility: float
     motion: str
     check_well_posed: bool
+    observer: str
+    ale_time: float
 
 
 @dataclass(frozen=True)
@@ -266,7 +268,8 @@ class Scene:
         if p != "auto":
             return p
         k = self.field_kind
-        frozen = k is not None and k.frozen_geometry_preconditioner
+        frozen = k is not None and k.frozen_geometry_preconditioner \
+            and self.flow.observer == "material"   # its rows are the material observer's
         return "geometry-frozen" if frozen and self.moving and self.matrix_free else "exact"
 
     @property
@@ -321,7 +324,13 @@ class Scene:
                             kind=self.field_kind, gauge=self.gauge,
                             time_derivative=self.time_derivative, motion=self.flow.motion,
                             m=self.m, curved=self.closed, preconditioner=self.preconditioner,
-                            fixed_normal=fixed_normal)
+                            fixed_normal=fixed_normal, observer=self.observer)
+
+    @property
+    def observer(self):
+        """The observer parameterization (forms.observers) of flow.observer."""
+        from forms.observers import make
+        return make(self.flow.observer, self.flow.ale_time)
 
     @property
     def needs_fixed_normal(self) -> bool:

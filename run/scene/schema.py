@@ -12,6 +12,7 @@ from typing import Any, Callable
 
 from forms.fields import KINDS
 from forms.flow import MOTIONS
+from forms.observers import OBSERVERS
 from gauges import FAMILIES
 from run.scene.expressions import Expression, ExpressionError
 from run.solvers.linear import LINEAR
@@ -256,6 +257,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
                       _one_of(list(MOTIONS))),
         "check_well_posed": Key(bool, True, "stop an inconsistent pair whose linearized flow is "
                                 "ill-posed at the current state (see run/driver/stability.py)"),
+        "observer": Key(str, "material", "who the mesh nodes are (forms/observers.py): "
+                        "material (material points, the paper's choice), normal (the mesh "
+                        "moves with the normal velocity only: a fixed grid on the flat "
+                        "rectangle), ale (normal plus a tangential smoothing velocity); the "
+                        "field is carried by the relative velocity", _one_of(list(OBSERVERS))),
+        "ale_time": Key(NUM, 0.01, "flow.observer = ale: relaxation time t_ale of the "
+                        "tangential mesh smoothing P_h h^2 Delta_S X / t_ale",
+                        _between(1e-8, 1e8)),
     },
     "constraints": {
         "area": Key(bool, False, "keep the total area (penalty; drift reported)"),

@@ -64,23 +64,31 @@ class RankOne:
     """MatPython context: A x + sum_i c_i b_i (b_i . x), the Jacobian of a residual with
     global penalty terms c(Q) dQ/dX (forms.constraints) whose dense rank-one parts are not
     assembled; the assembled A preconditions it (GMRES needs a couple more iterations).
-    ``dQ``: the compiled variations dQ_i/du (the vectors b_i)."""
+    ``dQ``: the compiled variations dQ_i/dX[W] in the momentum row's test function (the
+    vectors b_i), ``dQ_cols`` those in the displacement's (the columns a_i; None: a_i = b_i,
+    the material observer, whose momentum row is the displacement's)."""
 
-    def __init__(self, A, dQ: list):
+    def __init__(self, A, dQ: list, dQ_cols: list | None = None):
         self.A = A
         self.forms = dQ
+        self.col_forms = dQ_cols
         self.vecs = [fem_petsc.create_vector(f) for f in dQ]
+        self.cols = self.vecs if dQ_cols is None else \
+            [fem_petsc.create_vector(f) for f in dQ_cols]
         self.coefs = []
 
     def mult(self, mat, x, y):
         self.A.mult(x, y)
-        for b, c in zip(self.vecs, self.coefs):
-            y.axpy(c * b.dot(x), b)
+        for b, a, c in zip(self.vecs, self.cols, self.coefs):
+            y.axpy(c * a.dot(x), b)
 
     def update(self, mobility: float, constraints):
         """b_i = dQ_i/du assembled at the state, c_i = lambda k_i / Q0_i."""
         self.coefs = [mobility * cst.modulus / cst.target for cst in constraints]
-        for b, form in zip(self.vecs, self.forms):
+        pairs = list(zip(self.vecs, self.forms))
+        if self.col_forms is not None:
+            pairs += list(zip(self.cols, self.col_forms))
+        for b, form in pairs:
             with b.localForm() as loc:
                 loc.set(0.0)
             fem_petsc.assemble_vector(b, form)

@@ -60,7 +60,9 @@ class TimeStepper:
         self.P_mat = p.create_jacobian() if self.reuse > 1 or self.matrix_free else None
         self._good = None
         # (the matrix-free operator differences the whole residual, constraints included)
-        self.rank_one = RankOne(self.J_mat, [compat.compile_form(dQ) for dQ in p.dQ_forms]) \
+        self.rank_one = RankOne(
+            self.J_mat, [compat.compile_form(dQ) for dQ in p.dQ_forms],
+            None if p.dQ_cols is p.dQ_forms else [compat.compile_form(a) for a in p.dQ_cols]) \
             if p.constraints and not self.matrix_free else None
         defaults, persistent = stepper_options(
             p, scheme, adaptive, dt_min, dt_max, linear, self.matrix_free,

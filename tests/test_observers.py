@@ -1,0 +1,169 @@
+"""Observer parameterizations (forms/observers.py): flow.observer = normal | ale.
+
+On the flat rectangle both are the fixed (Eulerian) grid: the material velocity is an
+algebraic unknown, the force is -<mu, nabla_W q> + <mu, Psi[W] q> and the field is carried by
+nabla_V q. The semi-discrete energy law is then exact (no observer defect), so it is checked
+like the material observer's: for every pair at first order in tau, monotone for the
+consistent pairs. Observer invariance: material and normal runs agree to discretization
+error, with the difference falling like h^2 (P1) where the material run completes; where the
+material map folds, the fixed grid goes on.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gauges.tensor import GAUGES as TENSOR_GAUGES, TIME_DERIVATIVES as TENSOR_TDS
+from gauges.vector import GAUGES, TIME_DERIVATIVES
+from run.driver.run import Run
+from run.process.errors import InputError
+
+from conftest import make_scene, rates
+
+PAIRS = [(g, t) for g in GAUGES for t in TIME_DERIVATIVES]
+ILL_POSED = {("upper", "lower"), ("lower", "upper")}
+BLOWUP = ILL_POSED | {("upper", "jaumann"), ("jaumann", "upper")}
+STRONG = ["(1 - 0.5*sin(pi*y)**2)*cos(pi/2*sin(pi*y)**2)",
+          "(1 - 0.5*sin(pi*y)**2)*sin(pi/2*sin(pi*y)**2)"]
+
+
+def run(scene, out):
+    r = Run(scene, out)
+    r.execute()
+    return r
+
+
+def mismatch(rows, t_from=0.0):
+    m = max(abs(r["rate_measured"] - r["rate_predicted_step"]) for r in rows[1:]
+            if r["t"] > t_from)
+    return m / max(abs(r["rate_predicted"]) for r in rows)
+
+
+def energy_at(rows, t):
+    ts = np.array([r["t"] for r in rows])
+    return float(np.interp(t, ts, [r["energy"] for r in rows]))
+
+
+@pytest.mark.parametrize("gauge,td", PAIRS)
+def test_fixed_grid_energy_law_all_pairs_first_order(gauge, td, shared_tmp):
+    """Every vector pair on the fixed grid: measured rate -> predicted at first order in tau,
+    with the predicted rate the material observer's terms only (O = 0 on the fixed grid)."""
+    ms = []
+    t_end, dts = (4e-6, (1e-6, 5e-7, 2.5e-7)) if (gauge, td) in BLOWUP else \
+        (5e-3, (2.5e-4, 1.25e-4, 6.25e-5))
+    for k, dt in enumerate(dts):
+        sc = make_scene(flow={"gauge": gauge, "time_derivative": td, "observer": "normal",
+                              "check_well_posed": (gauge, td) not in BLOWUP},
+                        time={"t_end": t_end, "dt": dt})
+        r = run(sc, shared_tmp / f"run{k}")
+        rows = r.log.rows
+        assert rows[-1]["t"] == pytest.approx(t_end)
+        assert "observer_rate" not in rows[-1]
+        assert all(row["orientation_min"] == 1.0 for row in rows)   # the grid does not move
+        ms.append(mismatch(rows))
+    assert ms[-1] < 0.05, ms
+    # first order; the first refinement may be pre-asymptotic (lower/material: 0.60, 0.82)
+    assert min(rates(ms)) > 0.5 and rates(ms)[-1] > 0.8, (ms, rates(ms))
+
+
+@pytest.mark.parametrize("gauge", list(GAUGES))
+@pytest.mark.parametrize("observer", ["normal", "ale"])
+def test_fixed_grid_consistent_pairs_dissipate_monotonically(gauge, observer, shared_tmp):
+    sc = make_scene(flow={"gauge": gauge, "observer": observer},
+                    time={"t_end": 2.0, "dt": 1e-4, "adaptive": True},
+                    surface={"cells": [4, 50]})
+    rows = run(sc, shared_tmp / "run").log.rows
+    E = np.array([r["energy"] for r in rows])
+    assert len(E) > 20
+    assert np.all(np.diff(E) <= 1e-14 * E[0]), np.max(np.diff(E))
+    assert E[-1] < 0.05 * E[0]
+
+
+@pytest.mark.parametrize("gauge,td", [(g, t) for g in TENSOR_GAUGES for t in TENSOR_TDS])
+def test_fixed_grid_tensor_pairs_energy_law(gauge, td, shared_tmp):
+    """The 36 pairs of the general 2-tensor field on the fixed grid (flat 1D): the energy law
+    at first order in tau (a short window: some inconsistent pairs blow up), consistent pairs
+    dissipating."""
+    ms = []
+    for k, dt in enumerate((2e-6, 1e-6)):
+        sc = make_scene(field={"kind": "tensor", "initial": []},
+                        flow={"gauge": gauge, "time_derivative": td, "observer": "normal",
+                              "check_well_posed": False},
+                        time={"t_end": 8e-6, "dt": dt})
+        rows = run(sc, shared_tmp / f"run{k}").log.rows
+        assert rows[-1]["t"] == pytest.approx(8e-6)
+        ms.append(mismatch(rows))
+        if gauge == td:
+            E = [r["energy"] for r in rows]
+            assert np.all(np.diff(E) <= 1e-14 * E[0])
+    assert ms[-1] < 0.05, ms
+    assert rates(ms)[-1] > 0.7, (ms, rates(ms))
+
+
+def test_observer_invariance_flat_1d_converges_in_h(shared_tmp):
+    """Material and fixed-grid runs of the same flow (Jaumann, which the material run
+    completes) differ by discretization error: |E_material - E_normal| at t = 0.05 falls
+    like h^2 (P1; measured 1.9e-3, 4.9e-4, 1.2e-4 for 20, 40, 80 cells). BDF2, so that the
+    two observers' different O(tau) errors do not hide the h^2."""
+    diffs = []
+    for ny in (20, 40, 80):
+        E = {}
+        for obs in ("material", "normal"):
+            sc = make_scene(flow={"gauge": "jaumann", "observer": obs},
+                            surface={"cells": [4, ny]},
+                            time={"t_end": 0.05, "dt": 1e-4, "scheme": "bdf2"})
+            E[obs] = energy_at(run(sc, shared_tmp / f"{obs}{ny}").log.rows, 0.05)
+        diffs.append(abs(E["material"] - E["normal"]) / E["material"])
+    assert diffs[-1] < 1e-2, diffs
+    assert min(rates(diffs)) > 1.8, (diffs, rates(diffs))
+
+
+@pytest.mark.parametrize("gauge", list(GAUGES))
+def test_strong_twist_runs_past_the_material_fold(gauge, shared_tmp):
+    """theta = (pi/2) sin^2(pi y), |q| = 1 - sin^2(pi y)/2: the material map folds for some
+    gauges at t ~ 0.005-0.01 (design.md); on the fixed grid all four consistent models go on
+    to t = 1, dissipating."""
+    sc = make_scene(field={"initial": STRONG}, flow={"gauge": gauge, "observer": "normal"},
+                    surface={"cells": [4, 100]},
+                    time={"t_end": 1.0, "dt": 1e-4, "adaptive": True})
+    r = run(sc, shared_tmp / "run")
+    rows = r.log.rows
+    assert r.status == "completed", r.status
+    assert rows[-1]["t"] == pytest.approx(1.0)
+    E = np.array([row["energy"] for row in rows])
+    assert np.all(np.diff(E) <= 1e-14 * E[0])
+
+
+@pytest.mark.mpi
+def test_fixed_grid_serial_equals_two_ranks(shared_tmp):
+    """The run on all ranks (2 under mpirun) gives the energies of a serial run of the same
+    scene on rank 0 alone (COMM_SELF), to round-off."""
+    from mpi4py import MPI
+    world = MPI.COMM_WORLD
+    sc = make_scene(flow={"gauge": "upper", "observer": "normal"},
+                    time={"t_end": 0.01, "dt": 1e-3})
+    E = [r["energy"] for r in run(sc, shared_tmp / "world").log.rows]
+    serial = None
+    if world.rank == 0:
+        r = Run(sc, shared_tmp / "self", comm=MPI.COMM_SELF)
+        r.execute()
+        serial = [row["energy"] for row in r.log.rows]
+    serial = world.bcast(serial, root=0)
+    assert E[-1] < E[0]
+    assert np.allclose(E, serial, rtol=1e-10, atol=0), (E, serial)
+
+
+BAD = [
+    ({"flow": {"observer": "eulerian"}}, ["flow.observer", "material, normal, ale"]),
+    ({"flow": {"observer": "ale", "ale_time": -1.0}}, ["flow.ale_time"]),
+    ({"flow": {"ale_time": 0.1}}, ["flow.ale_time", "not \"ale\""]),
+    ({"flow": {"observer": "normal", "motion": "none"}}, ["flow.observer", "fixed surface"]),
+]
+
+
+@pytest.mark.parametrize("sections,needles", BAD, ids=[str(b[0]) for b in BAD])
+def test_bad_observer_keys(sections, needles):
+    with pytest.raises(InputError) as e:
+        make_scene(**sections)
+    for n in needles:
+        assert n in str(e.value), str(e.value)
