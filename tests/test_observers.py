@@ -158,6 +158,8 @@ BAD = [
     ({"flow": {"observer": "ale", "ale_time": -1.0}}, ["flow.ale_time"]),
     ({"flow": {"ale_time": 0.1}}, ["flow.ale_time", "not \"ale\""]),
     ({"flow": {"observer": "normal", "motion": "none"}}, ["flow.observer", "fixed surface"]),
+    ({"flow": {"observer": "normal"}, "surface": {"displacement": ["0", "0.1*sin(2*pi*y)"]}},
+     ["surface.displacement", "grid is fixed"]),
 ]
 
 
@@ -167,3 +169,27 @@ def test_bad_observer_keys(sections, needles):
         make_scene(**sections)
     for n in needles:
         assert n in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize("observer", ["normal", "ale"])
+def test_moving_sphere_energy_law_with_the_observer_defect(observer, shared_tmp):
+    """sphere_fo_helfrich.toml (FO + bending + area constraint, full motion; refinement 2):
+    with the observer defect in the prediction the measured rate follows it at first order
+    in tau, the defect is reported and smaller than the rate, and the mesh keeps its angles
+    (it moves normally)."""
+    from conftest import ROOT
+    from run import scene as scene_mod
+    ms = []
+    for k, dt in enumerate((4e-5, 2e-5)):
+        sc = scene_mod.load(ROOT / "run/scenes/sphere_fo_helfrich.toml",
+                            ["output.vtk=false", "output.plots=false", "output.times=[]",
+                             "surface.refinement=2", f"flow.observer={observer}",
+                             "time.t_end=2e-4", f"time.dt={dt}", "time.adaptive=false"])
+        rows = run(sc, shared_tmp / f"s{k}").log.rows
+        assert rows[-1]["t"] == pytest.approx(2e-4)
+        assert all(np.isfinite(r["observer_rate"]) for r in rows)
+        assert max(abs(r["observer_rate"]) / abs(r["rate_predicted"]) for r in rows) < 0.5
+        assert rows[-1]["min_angle_deg"] > 0.99 * rows[0]["min_angle_deg"]
+        ms.append(mismatch(rows, t_from=1e-4))
+    assert ms[-1] < 0.05, ms
+    assert rates(ms)[-1] > 0.7, (ms, rates(ms))

@@ -234,6 +234,11 @@ def _motion_checks(s: dict, flat: bool, changed: set):
             raise InputError(f"flow.observer = \"{f['observer']}\" on a fixed surface "
                              "(flow.motion = \"none\"): nothing moves, there is no observer "
                              "to choose (remove flow.observer)")
+        if flat and ("surface", "displacement") in changed:
+            raise InputError(f"surface.displacement with flow.observer = \"{f['observer']}\" "
+                             "on the flat rectangle: its grid is fixed and has no displacement; "
+                             "give the displaced state through field.initial, or use "
+                             "flow.observer = \"material\"")
         if s["solver"]["preconditioner"] == "geometry-frozen":
             raise InputError(f"solver.preconditioner = \"geometry-frozen\" is built for the "
                              f"material observer only; with flow.observer = "
