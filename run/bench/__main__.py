@@ -1,4 +1,4 @@
-"""python3 -m run.bench {accuracy,schemes,hard,profile,scaling,curved,tensor,compile} [--quick] [--docs DIR] [--work DIR]
+"""python3 -m run.bench {accuracy,schemes,hard,profile,scaling,curved,tensor,compile,observers} [--quick] [--docs DIR] [--work DIR]
 
 accuracy: error against wall time (docs/accuracy.{csv,png,md})
 schemes:  time schemes' work-precision on the paper's 1D scene, start-up (docs/schemes.{json,png,md})
@@ -8,6 +8,7 @@ scaling:  time per step against unknowns, LU and the fieldsplit, 1 and 2 ranks (
 curved:   closed surfaces: accuracy against cost, hard cases, time per step (docs/curved.md)
 tensor:   scalar, 2-tensor and Q-tensor fields, the LdG-Helfrich sphere (docs/tensor.md)
 compile:  form compilation per scene family, first run and cached (docs/compile_debianN.md)
+observers: the fixed grid (flow.observer = normal) on the hard cases and the strong twist (docs/observers.md)
 --quick writes *_quick files (a small version, minutes instead of tens of minutes).
 """
 from __future__ import annotations
@@ -22,7 +23,8 @@ from run.process import cli
 
 #: benchmark name -> module of run.bench (each has main(quick, docs, work))
 BENCHES = {"accuracy": "accuracy", "schemes": "schemes", "hard": "hard", "profile": "profile",
-           "scaling": "scaling", "curved": "curved", "tensor": "tensor", "compile": "compile"}
+           "scaling": "scaling", "curved": "curved", "tensor": "tensor", "compile": "compile",
+           "observers": "observers"}
 
 
 def _main(ctx, argv):
