@@ -72,10 +72,14 @@ class FlowModel:
     # the observer parameterization (forms.observers): who the mesh nodes are
     observer: object = Material()
     curved: bool = False                # a surface in R^3 (its mesh can move normally)
+    # an observer's transported material displacement f (block "f"): where the material
+    # point now at a node started, f = X_m(t) - X_m(0)
+    material_points: bool = False
 
     @classmethod
     def of(cls, energy, kind, gauge, time_derivative, motion: str, m: int, curved: bool,
-           preconditioner: str = "exact", fixed_normal=None, observer=None) -> "FlowModel":
+           preconditioner: str = "exact", fixed_normal=None, observer=None,
+           material_points: bool = False) -> "FlowModel":
         """The model of a field of ``kind`` (None: a geometric flow) with this energy: the
         auxiliary unknowns that carry curvature where the energy needs them on a curved
         surface (forms.auxiliary.providers), and those the observer's mesh rule reads."""
@@ -84,7 +88,8 @@ class FlowModel:
         aux = auxiliary.providers(needs, motion != "none") if curved else []
         return cls(energy=energy, kind=kind, gauge=gauge, time_derivative=time_derivative,
                    motion=motion, m=m, fixed_normal=fixed_normal, aux=tuple(aux),
-                   preconditioner=preconditioner, observer=observer, curved=curved)
+                   preconditioner=preconditioner, observer=observer, curved=curved,
+                   material_points=material_points and not observer.material)
 
     @property
     def field(self) -> bool:
@@ -107,6 +112,9 @@ class FlowModel:
         out = []
         if self.motion != "none":
             out += self.observer.blocks(self.m, self.curved)
+            if self.material_points:
+                out.append(("f", self.m, "displacement of the material point at the node "
+                            "(transported)"))
         if self.field:
             k = self.kind.size(self.m)
             out += [("q", k, f"{self.kind.description}, Cartesian components"),
@@ -285,10 +293,17 @@ def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
         rows.add("u", ufl.inner(rates["u"], tests["u"]) * geo.dA
                  - model.observer.mesh_velocity(geo, parts["V"], tests["u"]))
         active.append("mesh rule <udot - V_o[V_m], Z>")
+    if "f" in parts:
+        # d_t f|_o + (grad_S f) w = V_m: f is carried with the material points and grows
+        # with their velocity (the Cartesian material derivative, no projection)
+        f_t = rates["f"] + geo.d_xi(parts["f"]) * (geo.g_inv * (geo.X_xi.T *
+                                                               relative_velocity(parts, rates)))
+        rows.add("f", ufl.inner(f_t - parts["V"], tests["f"]) * geo.dA)
+        active.append("material displacement d_t f + grad_w f = V_m (transported)")
     if q is not None:
         _field_rows(rows, model, geo, parts, rates, tests, q, lam, active)
     for n, _, desc in names:
-        if n not in ("u", "q", "mu", "V"):
+        if n not in ("u", "q", "mu", "V", "f"):
             rows.add(n, partial(L, y, blocks, **{n: tests[n]}))
             active.append(f"algebraic: dL/d{n} = 0 ({desc})")
     pc_rows = None

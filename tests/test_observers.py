@@ -157,6 +157,7 @@ BAD = [
     ({"flow": {"observer": "eulerian"}}, ["flow.observer", "material, normal, ale"]),
     ({"flow": {"observer": "ale", "ale_time": -1.0}}, ["flow.ale_time"]),
     ({"flow": {"ale_time": 0.1}}, ["flow.ale_time", "not \"ale\""]),
+    ({"flow": {"material_points": True}}, ["flow.material_points", "material observer"]),
     ({"flow": {"observer": "normal", "motion": "none"}}, ["flow.observer", "fixed surface"]),
     ({"flow": {"observer": "normal"}, "surface": {"displacement": ["0", "0.1*sin(2*pi*y)"]}},
      ["surface.displacement", "grid is fixed"]),
@@ -193,3 +194,22 @@ def test_moving_sphere_energy_law_with_the_observer_defect(observer, shared_tmp)
         ms.append(mismatch(rows, t_from=1e-4))
     assert ms[-1] < 0.05, ms
     assert rates(ms)[-1] > 0.7, (ms, rates(ms))
+
+
+def test_transported_material_displacement_matches_the_material_mesh(shared_tmp):
+    """flow.material_points: f carried with the material points on the fixed grid gives the
+    material displacement's range of the material observer (whose mesh nodes are material
+    points): f2_range at t = 0.05 agrees to 1 % at 20, 40, 80 cells (measured 0.7 %, 0.9 %,
+    0.07 %; the extremes are sampled at different points, grid nodes against material
+    nodes)."""
+    for ny in (20, 40, 80):
+        R = {}
+        for obs in ("material", "normal"):
+            flow = {"gauge": "jaumann", "observer": obs}
+            if obs != "material":
+                flow["material_points"] = True
+            sc = make_scene(flow=flow, surface={"cells": [4, ny]},
+                            time={"t_end": 0.05, "dt": 1e-4, "scheme": "bdf2"})
+            R[obs] = run(sc, shared_tmp / f"{obs}{ny}").problem.ranges()["f2_range"]
+        assert R["material"][1] > 0.02
+        assert R["normal"] == pytest.approx(R["material"], rel=1e-2), (ny, R)

@@ -160,7 +160,7 @@ class Run:
         reuse = reuse_interval(sc.solver.reuse_preconditioner, linear, p.surface.tdim)
         self.stepper = TimeStepper(p, sc.scheme, tm.dt, tm.adaptive, tm.rtol, tm.atol,
                                    tm.dt_min, tm.dt_max, matrix_free=sc.matrix_free,
-                                   error_control=tm.error_control, linear=linear, reuse=reuse,
+                                   error_control=sc.error_control, linear=linear, reuse=reuse,
                                    petsc_table=sc.petsc_options)
         self.snapshots = snapshots_for(sc, p, self.folder, self.on_snapshot)
         diagnosis = Diagnosis(sc.flow, sc.consistent, self.log.rows)

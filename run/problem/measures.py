@@ -128,10 +128,12 @@ class Measurements:
 
     # -- the state ------------------------------------------------------------------------------
     def ranges(self) -> dict:
-        """Global [min, max] of the displacement components f^i and of |q|."""
+        """Global [min, max] of the material displacement components f^i (the u block of
+        the material observer, the transported f of another) and of |q|."""
         st, out = self.state, {}
-        if st.has("u"):
-            u = st.block("u")
+        name = "f" if st.has("f") else "u" if st.has("u") and not st.has("V") else None
+        if name is not None:
+            u = st.block(name)
             for i in range(st.m):
                 lo = self.comm.allreduce(float(u[:, i].min(initial=np.inf)), op=MPI.MIN)
                 hi = self.comm.allreduce(float(u[:, i].max(initial=-np.inf)), op=MPI.MAX)

@@ -243,6 +243,9 @@ def _motion_checks(s: dict, flat: bool, changed: set):
             raise InputError(f"solver.preconditioner = \"geometry-frozen\" is built for the "
                              f"material observer only; with flow.observer = "
                              f"\"{f['observer']}\" use solver.preconditioner = \"exact\"")
+    if f["material_points"] and f["observer"] == "material":
+        raise InputError("flow.material_points is for flow.observer = \"normal\" or \"ale\": "
+                         "the material observer's mesh nodes are the material points")
     if ("flow", "ale_time") in changed and f["observer"] != "ale":
         raise InputError("flow.ale_time is set but flow.observer is not \"ale\" (it is the "
                          "ALE mesh smoothing's relaxation time)")

@@ -83,6 +83,7 @@ class FlowSection:
     motion: str
     check_well_posed: bool
     observer: str
+    material_points: bool
     ale_time: float
 
 
@@ -255,9 +256,22 @@ class Scene:
     @property
     def matrix_free(self) -> bool:
         """solver.jacobian: "auto" is matrix-free on closed surfaces, whose Jacobian costs
-        about 250 residuals (run.solvers.stepper)."""
+        about 250 residuals (run.solvers.stepper), for the material observer; an observer's
+        Newton iteration does not converge with the matrix-free operator around the reused
+        factorization on the moving sphere (DIVERGED_MAX_IT at every step) and converges
+        quadratically with the assembled one: assembled."""
         j = self.solver.jacobian
-        return j == "matrix-free" or (j == "auto" and self.closed)
+        return j == "matrix-free" or (j == "auto" and self.closed and
+                                      self.flow.observer == "material")
+
+    @property
+    def error_control(self) -> str:
+        """time.error_control: "auto" is "all" for the material observer and "differential"
+        for the others (run.solvers.stepper)."""
+        e = self.time.error_control
+        if e != "auto":
+            return e
+        return "all" if self.flow.observer == "material" else "differential"
 
     @property
     def preconditioner(self) -> str:
@@ -324,7 +338,8 @@ class Scene:
                             kind=self.field_kind, gauge=self.gauge,
                             time_derivative=self.time_derivative, motion=self.flow.motion,
                             m=self.m, curved=self.closed, preconditioner=self.preconditioner,
-                            fixed_normal=fixed_normal, observer=self.observer)
+                            fixed_normal=fixed_normal, observer=self.observer,
+                            material_points=self.flow.material_points)
 
     @property
     def observer(self):

@@ -262,6 +262,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
                         "moves with the normal velocity only: a fixed grid on the flat "
                         "rectangle), ale (normal plus a tangential smoothing velocity); the "
                         "field is carried by the relative velocity", _one_of(list(OBSERVERS))),
+        "material_points": Key(bool, False, "with flow.observer = normal or ale: carry the "
+                               "material displacement f (where the material point now at a "
+                               "node started) as a transported field, for f1_range, f2_range "
+                               "and the displacement output"),
         "ale_time": Key(NUM, 0.01, "flow.observer = ale: relaxation time t_ale of the "
                         "tangential mesh smoothing P_h h^2 Delta_S X / t_ale",
                         _between(1e-8, 1e8)),
@@ -284,11 +288,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "scheme": Key(str, "euler", "time scheme", _one_of(list(SCHEMES))),
         "energy_control": Key(bool, True, "consistent pairs: undo and halve a step that "
                               "raises the energy"),
-        "error_control": Key(str, "all", "blocks the local error estimate measures: \"all\" "
-                             "(u, q and the algebraic mu: the stricter control) or "
+        "error_control": Key(str, "auto", "blocks the local error estimate measures: \"all\" "
+                             "(u, q and the algebraic mu: the stricter control), "
                              "\"differential\" (u and q only; for tolerances below ~1e-9, "
-                             "where Newton's error in mu would hold the step down)",
-                             _one_of(["all", "differential"])),
+                             "where Newton's error in mu would hold the step down) or "
+                             "\"auto\" (all for the material observer, differential for the "
+                             "others: their algebraic blocks held the moving sphere's step "
+                             "100x down)", _one_of(["auto", "all", "differential"])),
         "rtol": Key(NUM, 1e-3, "relative local error tolerance of the adaptivity", _positive),
         "atol": Key(NUM, 1e-3, "absolute local error tolerance of the adaptivity", _positive),
     },

@@ -38,7 +38,7 @@ from typing import Callable
 from gauges.registry import Registry
 
 #: the blocks with a time derivative; mu and the auxiliary (curvature) blocks are algebraic
-DIFFERENTIAL = ("u", "q")
+DIFFERENTIAL = ("u", "q", "f")
 
 
 @dataclass(frozen=True)
