@@ -18,12 +18,15 @@ physics.
 ``normal``    V_o = (V_m . n) n: the mesh moves with the normal part of the material velocity
               only. On the flat in-plane rectangle there is none: the grid is fixed (Eulerian).
 ``ale``       V_o = (V_m . n) n + tau with a tangential mesh velocity that keeps the mesh
-              healthy: tau = P_h (h^2 Delta_S X)/t_ale, the tangential part of the position's
-              Laplace-Beltrami (weighted by the cell area h^2, so 1/t_ale is a rate). A mesh
-              with P_h Delta_h X = 0 is the Barrett-Garcke-Nuernberg "good mesh" of their
-              conformal discretization; tau relaxes towards it at the rate 1/t_ale instead of
-              imposing it, so that the normal velocity stays the material one. On the flat
-              in-plane rectangle it is the fixed grid too.
+              healthy: tau = P_h (h_Y^2 Delta_Y u)/t_ale, the tangential part of the mesh
+              displacement's Laplacian on the reference surface (harmonic mesh extension,
+              weighted by the reference cell size h_Y^2 so that 1/t_ale is a rate): the mesh
+              relaxes towards a smooth (harmonic) deformation of the reference mesh. (The
+              first version relaxed towards P_h Delta_h X = 0, Barrett-Garcke-Nuernberg's
+              conformal-mesh property: on the noisy sphere it lowered the smallest angle from
+              54 to 44 degrees by t = 0.6, where the normal observer kept 52.6: a conformal
+              mesh is not the one with the best angles.) On the flat in-plane rectangle it is
+              the fixed grid too.
 
 With an observer other than the material one, the material velocity V_m is an unknown of its
 own (block "V", algebraic), N W = (n_h . W) n_h the normal part of W:
@@ -110,23 +113,26 @@ class Normal(Observer):
 class ALE(Observer):
     name = "ale"
     description = ("ALE observer: the mesh moves with (V_m . n) n plus the tangential "
-                   "smoothing velocity P_h (h^2 Delta_S X)/t_ale (a fixed grid on the flat "
+                   "smoothing velocity P_h (h_Y^2 Delta_Y u)/t_ale (a fixed grid on the flat "
                    "rectangle); the field is carried by w = V_m - V_o")
 
     def __init__(self, t_ale: float = 0.01):
         self.t_ale = float(t_ale)
 
     def mesh_velocity(self, geo, V, Z):
-        r"""<(V_m . n) n + tau, Z> with <tau, Z> = -<h^2 grad_S X, grad_S (P_h Z)>/t_ale
-        = <P_h h^2 Delta_S X, Z>/t_ale; h^2 = sqrt(det g) (twice the area of a P1 cell),
-        kept outside the derivative (first derivatives of u and n_h only, which FFCx 0.5
-        compiles on manifold meshes)."""
+        r"""<N V_m + tau, Z> with the tangential smoothing of the mesh displacement u,
+        <tau, Z> = -<h_Y^2 grad_Y u, grad_Y (P_h Z)>_Y / t_ale = <h_Y^2 P_h Delta_Y u, Z>_Y/t_ale:
+        the Laplacian of the displacement with respect to the reference surface Y (the
+        harmonic mesh extension of ALE fluid-structure codes; zero at t = 0 and for a uniform
+        dilation, whose Delta_Y u is normal), h_Y^2 = sqrt(det g_Y) the reference cell's
+        size, so that 1/t_ale is a rate. First derivatives of u and n_h only."""
         base = super().mesh_velocity(geo, V, Z)
-        PZ = geo.tangential(Z)
-        lap = geo.gradient_inner(geo.X_xi, geo.d_xi(PZ))
-        return base - (1.0 / self.t_ale) * geo.sqrt_det_g * lap * geo.dA
-
-
+        gY = geo.Y_xi.T * geo.Y_xi
+        u_xi = geo.d_xi(geo.u)
+        PZ_xi = geo.d_xi(geo.tangential(Z))
+        h2 = ufl.sqrt(ufl.det(gY))
+        lap = ufl.inner(u_xi * ufl.inv(gY), PZ_xi)
+        return base - (1.0 / self.t_ale) * h2 * lap * geo.reference_area_density * geo.dx
 OBSERVERS = {c.name: c for c in (Material, Normal, ALE)}
 
 
