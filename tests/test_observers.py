@@ -213,3 +213,26 @@ def test_transported_material_displacement_matches_the_material_mesh(shared_tmp)
             R[obs] = run(sc, shared_tmp / f"{obs}{ny}").problem.ranges()["f2_range"]
         assert R["material"][1] > 0.02
         assert R["normal"] == pytest.approx(R["material"], rel=1e-2), (ny, R)
+
+
+def test_noisy_field_on_the_moving_sphere_keeps_the_mesh(shared_tmp):
+    """The issue's hard case, one refinement coarser (162 vertices; docs in the README for
+    642): a random field (noise 0.5) on sphere_fo_helfrich.toml with full motion. The material
+    mesh's smallest angle falls below 20 degrees within t = 0.05; the normal observer runs to
+    t = 2 with the energy decreasing and every angle above 20 degrees."""
+    from conftest import ROOT
+    from run import scene as scene_mod
+    base = ["output.vtk=false", "output.plots=false", "output.times=[]",
+            "surface.refinement=2", "field.noise=0.5"]
+    sc = scene_mod.load(ROOT / "run/scenes/sphere_fo_helfrich.toml",
+                        base + ["time.t_end=0.05"])
+    rows = run(sc, shared_tmp / "material").log.rows
+    assert min(r["min_angle_deg"] for r in rows) < 20.0
+    sc = scene_mod.load(ROOT / "run/scenes/sphere_fo_helfrich.toml",
+                        base + ["flow.observer=normal", "time.t_end=2.0"])
+    r = run(sc, shared_tmp / "normal")
+    rows = r.log.rows
+    assert r.status == "completed" and rows[-1]["t"] == pytest.approx(2.0)
+    assert min(row["min_angle_deg"] for row in rows) > 20.0
+    E = np.array([row["energy"] for row in rows])
+    assert np.all(np.diff(E) <= 1e-12 * E[0]) and E[-1] < 0.5 * E[0]
