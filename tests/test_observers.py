@@ -236,3 +236,29 @@ def test_noisy_field_on_the_moving_sphere_keeps_the_mesh(shared_tmp):
     assert min(row["min_angle_deg"] for row in rows) > 20.0
     E = np.array([row["energy"] for row in rows])
     assert np.all(np.diff(E) <= 1e-12 * E[0]) and E[-1] < 0.5 * E[0]
+
+
+def test_moving_sphere_material_velocity_is_observer_invariant():
+    """The semi-discrete material velocity V = -lambda grad_L2 E at the same state
+    (sphere_fo_helfrich.toml at t = 0) from the material observer's force and from the
+    observers' (normal shape derivative + -<mu, nabla_W q>): the nodal difference falls like
+    h^2 (measured 8.2 %, 1.8 %, 0.35 %, 0.10 % for refinements 1-4)."""
+    from conftest import ROOT
+    from run import scene as scene_mod
+    from run.problem.compose import build_problem
+    from run.problem.initial import set_initial_state
+    d = []
+    for ref in (1, 2, 3):
+        V = {}
+        for obs in ("material", "normal"):
+            sc = scene_mod.load(ROOT / "run/scenes/sphere_fo_helfrich.toml",
+                                [f"surface.refinement={ref}", f"flow.observer={obs}"])
+            p = build_problem(sc)
+            set_initial_state(p, sc)
+            p.energy_law()
+            V[obs] = p.comm.allgather(p.V.x.array[:p.V.function_space.dofmap.index_map.size_local
+                                                  * 3].copy())
+        a, b = np.concatenate(V["material"]), np.concatenate(V["normal"])
+        d.append(np.linalg.norm(a - b) / np.linalg.norm(a))
+    assert d[-1] < 0.01, d
+    assert min(rates(d)) > 1.8, (d, rates(d))
