@@ -262,3 +262,19 @@ def test_moving_sphere_material_velocity_is_observer_invariant():
         d.append(np.linalg.norm(a - b) / np.linalg.norm(a))
     assert d[-1] < 0.01, d
     assert min(rates(d)) > 1.8, (d, rates(d))
+
+
+@pytest.mark.parametrize("gauge", ["upper", "jaumann"])
+def test_fixed_grid_2d_equals_the_1d_reduction(gauge, shared_tmp):
+    """The observers' forms in 2D (the y1-invariant scene on a 3 x 20 periodic grid) give the
+    1D reduction's energies to round-off (P1: both quadratures are exact), like the material
+    observer's (test_reduction)."""
+    E = {}
+    for sym, cells in (("y1", [4, 20]), ("none", [3, 20])):
+        sc = make_scene(flow={"gauge": gauge, "observer": "normal"},
+                        surface={"symmetry": sym, "cells": cells},
+                        time={"t_end": 0.05, "dt": 5e-3})
+        E[sym] = np.array([r["energy"] for r in run(sc, shared_tmp / sym).log.rows])
+    assert len(E["y1"]) == len(E["none"]) == 11
+    assert np.max(np.abs(E["y1"] - E["none"])) < 1e-11 * E["y1"][0]
+    assert E["y1"][-1] < 0.9 * E["y1"][0]

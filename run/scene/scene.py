@@ -266,12 +266,15 @@ class Scene:
 
     @property
     def error_control(self) -> str:
-        """time.error_control: "auto" is "all" for the material observer and "differential"
-        for the others (run.solvers.stepper)."""
+        """time.error_control: "auto" is "differential" for an observer on a closed surface
+        (its algebraic blocks held the moving sphere's step 100x below the material
+        observer's) and "all" otherwise (on the fixed flat grid "differential" took 2x larger
+        steps with the energy law holding only to 11 % over the Q-tensor scene's run;
+        run.solvers.stepper)."""
         e = self.time.error_control
         if e != "auto":
             return e
-        return "all" if self.flow.observer == "material" else "differential"
+        return "differential" if self.flow.observer != "material" and self.closed else "all"
 
     @property
     def preconditioner(self) -> str:

@@ -292,9 +292,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                              "(u, q and the algebraic mu: the stricter control), "
                              "\"differential\" (u and q only; for tolerances below ~1e-9, "
                              "where Newton's error in mu would hold the step down) or "
-                             "\"auto\" (all for the material observer, differential for the "
-                             "others: their algebraic blocks held the moving sphere's step "
-                             "100x down)", _one_of(["auto", "all", "differential"])),
+                             "\"auto\" (differential for an observer on a closed surface, whose "
+                             "algebraic blocks held the moving sphere's step 100x down; all "
+                             "otherwise)", _one_of(["auto", "all", "differential"])),
         "rtol": Key(NUM, 1e-3, "relative local error tolerance of the adaptivity", _positive),
         "atol": Key(NUM, 1e-3, "absolute local error tolerance of the adaptivity", _positive),
     },

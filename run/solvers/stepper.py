@@ -127,8 +127,8 @@ class TimeStepper:
         "all" (the material observer's default): every block. mu ~ dE/dq is algebraic (index
         1) and fixed by the state, so its error is the state's error in a stronger norm; measuring it makes the
         step control stricter (and the energy law hold better, docs/schemes.md).
-        "differential" (the other observers' default, run.scene.Scene.error_control): u and
-        q only (IDA's suppressalg). For very tight tolerances: Newton's
+        "differential" (the default of an observer on a closed surface,
+        run.scene.Scene.error_control): u and q only (IDA's suppressalg). For very tight tolerances: Newton's
         error in mu (~ M^-1 F, the residual over the mass matrix) does not shrink with the
         step, and measured on mu it can hold the estimate above the tolerance at any step and
         drive the step to dt_min. A tolerance of 1e300 removes a component from PETSc's
