@@ -278,3 +278,25 @@ def test_fixed_grid_2d_equals_the_1d_reduction(gauge, shared_tmp):
     assert len(E["y1"]) == len(E["none"]) == 11
     assert np.max(np.abs(E["y1"] - E["none"])) < 1e-11 * E["y1"][0]
     assert E["y1"][-1] < 0.9 * E["y1"][0]
+
+
+@pytest.mark.mpi
+def test_moving_sphere_observer_serial_equals_two_ranks(shared_tmp):
+    """The normal observer on the moving sphere (162 vertices, t = 0.01): the run on all
+    ranks gives a serial run's energies (measured: the same 7 steps, 1e-15 apart)."""
+    from mpi4py import MPI
+    from conftest import ROOT
+    from run import scene as scene_mod
+    world = MPI.COMM_WORLD
+    sc = scene_mod.load(ROOT / "run/scenes/sphere_fo_helfrich.toml",
+                        ["output.vtk=false", "output.plots=false", "output.times=[]",
+                         "surface.refinement=2", "flow.observer=normal", "time.t_end=0.01"])
+    E = [r["energy"] for r in run(sc, shared_tmp / "world").log.rows]
+    serial = None
+    if world.rank == 0:
+        r = Run(sc, shared_tmp / "self", comm=MPI.COMM_SELF)
+        r.execute()
+        serial = [row["energy"] for row in r.log.rows]
+    serial = world.bcast(serial, root=0)
+    assert len(E) == len(serial) and E[-1] < E[0]
+    assert np.allclose(E, serial, rtol=1e-9, atol=0), (E, serial)
