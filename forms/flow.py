@@ -285,7 +285,7 @@ def flow_forms(mesh, chart, model: FlowModel, y, ydot, v, mobility,
                       else f"<V, W> + {model.normal_penalty:g} <P V, P W> (normal motion: "
                       "tangential velocity penalized)")
         if not model.material:
-            active.append(model.observer.describe())
+            active.append(model.observer.description)
             if u is None:
                 active.append("force -<mu, nabla_W q> (observer-invariant form on the fixed "
                               "grid)")

@@ -89,8 +89,10 @@ class Observer:
         <N V_m, Z> (an L2 projection of the normal velocity)."""
         return ufl.inner(geo.normal_part(V), Z) * geo.dA
 
-    def describe(self) -> str:
-        return self.description
+    def __init__(self, t_ale: float = 0.01):
+        # only ALE's mesh rule reads it; every observer takes the flow section's value, so
+        # that ``make`` needs no branch on the class
+        self.t_ale = float(t_ale)
 
 
 class Material(Observer):
@@ -116,9 +118,6 @@ class ALE(Observer):
                    "smoothing velocity P_h (h_Y^2 Delta_Y u)/t_ale (a fixed grid on the flat "
                    "rectangle); the field is carried by w = V_m - V_o")
 
-    def __init__(self, t_ale: float = 0.01):
-        self.t_ale = float(t_ale)
-
     def mesh_velocity(self, geo, V, Z):
         r"""<N V_m + tau, Z> with the tangential smoothing of the mesh displacement u,
         <tau, Z> = -<h_Y^2 grad_Y u, grad_Y (P_h Z)>_Y / t_ale = <h_Y^2 P_h Delta_Y u, Z>_Y/t_ale:
@@ -137,5 +136,4 @@ OBSERVERS = {c.name: c for c in (Material, Normal, ALE)}
 
 
 def make(name: str, t_ale: float = 0.01) -> Observer:
-    cls = OBSERVERS[name]
-    return cls(t_ale) if cls is ALE else cls()
+    return OBSERVERS[name](t_ale)

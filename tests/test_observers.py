@@ -44,6 +44,28 @@ def energy_at(rows, t):
     return float(np.interp(t, ts, [r["energy"] for r in rows]))
 
 
+def sphere(*overrides):
+    """run/scenes/sphere_fo_helfrich.toml with overrides, without pictures."""
+    from conftest import ROOT
+    from run import scene as scene_mod
+    return scene_mod.load(ROOT / "run/scenes/sphere_fo_helfrich.toml",
+                          ["output.vtk=false", "output.plots=false", *overrides])
+
+
+def world_and_serial_energies(sc, folder):
+    """The energies of a run on all ranks and of the same scene on rank 0 alone
+    (COMM_SELF), broadcast: serial = parallel is asserted on them."""
+    from mpi4py import MPI
+    world = MPI.COMM_WORLD
+    E = [r["energy"] for r in run(sc, folder / "world").log.rows]
+    serial = None
+    if world.rank == 0:
+        r = Run(sc, folder / "self", comm=MPI.COMM_SELF)
+        r.execute()
+        serial = [row["energy"] for row in r.log.rows]
+    return E, world.bcast(serial, root=0)
+
+
 @pytest.mark.parametrize("gauge,td", PAIRS)
 def test_fixed_grid_energy_law_all_pairs_first_order(gauge, td, shared_tmp):
     """Every vector pair on the fixed grid: measured rate -> predicted at first order in tau,
@@ -138,17 +160,9 @@ def test_strong_twist_runs_past_the_material_fold(gauge, shared_tmp):
 def test_fixed_grid_serial_equals_two_ranks(shared_tmp):
     """The run on all ranks (2 under mpirun) gives the energies of a serial run of the same
     scene on rank 0 alone (COMM_SELF), to round-off."""
-    from mpi4py import MPI
-    world = MPI.COMM_WORLD
     sc = make_scene(flow={"gauge": "upper", "observer": "normal"},
                     time={"t_end": 0.01, "dt": 1e-3})
-    E = [r["energy"] for r in run(sc, shared_tmp / "world").log.rows]
-    serial = None
-    if world.rank == 0:
-        r = Run(sc, shared_tmp / "self", comm=MPI.COMM_SELF)
-        r.execute()
-        serial = [row["energy"] for row in r.log.rows]
-    serial = world.bcast(serial, root=0)
+    E, serial = world_and_serial_energies(sc, shared_tmp)
     assert E[-1] < E[0]
     assert np.allclose(E, serial, rtol=1e-10, atol=0), (E, serial)
 
@@ -178,14 +192,10 @@ def test_moving_sphere_energy_law_with_the_observer_defect(observer, shared_tmp)
     with the observer defect in the prediction the measured rate follows it at first order
     in tau, the defect is reported and smaller than the rate, and the mesh keeps its angles
     (it moves normally)."""
-    from conftest import ROOT
-    from run import scene as scene_mod
     ms = []
     for k, dt in enumerate((4e-5, 2e-5)):
-        sc = scene_mod.load(ROOT / "run/scenes/sphere_fo_helfrich.toml",
-                            ["output.vtk=false", "output.plots=false", "output.times=[]",
-                             "surface.refinement=2", f"flow.observer={observer}",
-                             "time.t_end=2e-4", f"time.dt={dt}", "time.adaptive=false"])
+        sc = sphere("output.times=[]", "surface.refinement=2", f"flow.observer={observer}",
+                    "time.t_end=2e-4", f"time.dt={dt}", "time.adaptive=false")
         rows = run(sc, shared_tmp / f"s{k}").log.rows
         assert rows[-1]["t"] == pytest.approx(2e-4)
         assert all(np.isfinite(r["observer_rate"]) for r in rows)
@@ -220,16 +230,11 @@ def test_noisy_field_on_the_moving_sphere_keeps_the_mesh(shared_tmp):
     642): a random field (noise 0.5) on sphere_fo_helfrich.toml with full motion. The material
     mesh's smallest angle falls below 20 degrees within t = 0.05; the normal observer runs to
     t = 2 with the energy decreasing and every angle above 20 degrees."""
-    from conftest import ROOT
-    from run import scene as scene_mod
-    base = ["output.vtk=false", "output.plots=false", "output.times=[]",
-            "surface.refinement=2", "field.noise=0.5"]
-    sc = scene_mod.load(ROOT / "run/scenes/sphere_fo_helfrich.toml",
-                        base + ["time.t_end=0.05"])
+    base = ["output.times=[]", "surface.refinement=2", "field.noise=0.5"]
+    sc = sphere(*base, "time.t_end=0.05")
     rows = run(sc, shared_tmp / "material").log.rows
     assert min(r["min_angle_deg"] for r in rows) < 20.0
-    sc = scene_mod.load(ROOT / "run/scenes/sphere_fo_helfrich.toml",
-                        base + ["flow.observer=normal", "time.t_end=2.0"])
+    sc = sphere(*base, "flow.observer=normal", "time.t_end=2.0")
     r = run(sc, shared_tmp / "normal")
     rows = r.log.rows
     assert r.status == "completed" and rows[-1]["t"] == pytest.approx(2.0)
@@ -243,16 +248,13 @@ def test_moving_sphere_material_velocity_is_observer_invariant():
     (sphere_fo_helfrich.toml at t = 0) from the material observer's force and from the
     observers' (normal shape derivative + -<mu, nabla_W q>): the nodal difference falls like
     h^2 (measured 8.2 %, 1.8 %, 0.35 %, 0.10 % for refinements 1-4)."""
-    from conftest import ROOT
-    from run import scene as scene_mod
     from run.problem.compose import build_problem
     from run.problem.initial import set_initial_state
     d = []
     for ref in (1, 2, 3):
         V = {}
         for obs in ("material", "normal"):
-            sc = scene_mod.load(ROOT / "run/scenes/sphere_fo_helfrich.toml",
-                                [f"surface.refinement={ref}", f"flow.observer={obs}"])
+            sc = sphere(f"surface.refinement={ref}", f"flow.observer={obs}")
             p = build_problem(sc)
             set_initial_state(p, sc)
             p.energy_law()
@@ -284,19 +286,8 @@ def test_fixed_grid_2d_equals_the_1d_reduction(gauge, shared_tmp):
 def test_moving_sphere_observer_serial_equals_two_ranks(shared_tmp):
     """The normal observer on the moving sphere (162 vertices, t = 0.01): the run on all
     ranks gives a serial run's energies (measured: the same 7 steps, 1e-15 apart)."""
-    from mpi4py import MPI
-    from conftest import ROOT
-    from run import scene as scene_mod
-    world = MPI.COMM_WORLD
-    sc = scene_mod.load(ROOT / "run/scenes/sphere_fo_helfrich.toml",
-                        ["output.vtk=false", "output.plots=false", "output.times=[]",
-                         "surface.refinement=2", "flow.observer=normal", "time.t_end=0.01"])
-    E = [r["energy"] for r in run(sc, shared_tmp / "world").log.rows]
-    serial = None
-    if world.rank == 0:
-        r = Run(sc, shared_tmp / "self", comm=MPI.COMM_SELF)
-        r.execute()
-        serial = [row["energy"] for row in r.log.rows]
-    serial = world.bcast(serial, root=0)
+    sc = sphere("output.times=[]", "surface.refinement=2", "flow.observer=normal",
+                "time.t_end=0.01")
+    E, serial = world_and_serial_energies(sc, shared_tmp)
     assert len(E) == len(serial) and E[-1] < E[0]
     assert np.allclose(E, serial, rtol=1e-9, atol=0), (E, serial)

@@ -267,7 +267,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                "node started) as a transported field, for f1_range, f2_range "
                                "and the displacement output"),
         "ale_time": Key(NUM, 0.01, "flow.observer = ale: relaxation time t_ale of the "
-                        "tangential mesh smoothing P_h h^2 Delta_S X / t_ale",
+                        "tangential mesh smoothing P_h h_Y^2 Delta_Y u / t_ale (forms/observers.py)",
                         _between(1e-8, 1e8)),
     },
     "constraints": {
