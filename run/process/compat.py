@@ -42,7 +42,16 @@ def create_mesh(comm: MPI.Comm, cells: np.ndarray, x: np.ndarray, cell_name: str
             dolfinx.mesh.GhostMode.shared_facet)
     if OLD:
         cell = ufl.Cell(cell_name, geometric_dimension=gdim)
-        domain = ufl.Mesh(ufl.VectorElement("Lagrange", cell, degree))
+        # variant="equispaced" from the start, although the geometry is the same without it:
+        # FFCx 0.5 compiles every coordinate element as equispaced and, on a cache miss,
+        # writes that variant into the mesh's shared ufl.Mesh (ffcx/analysis.py) after the
+        # form's module name was computed. Every form signed after a miss then has another
+        # signature than in a process where that form was a hit, so each later process on
+        # the same cache compiled again the first form behind its last miss
+        # (FEniCS/dolfinx#2352; FFCx 0.6 no longer mutates the mesh, FFCx#538). With the
+        # variant already there, FFCx changes nothing and signatures do not depend on the
+        # cache's history (tests/test_compile_once.py).
+        domain = ufl.Mesh(ufl.VectorElement("Lagrange", cell, degree, variant="equispaced"))
         return dolfinx.mesh.create_mesh(comm, cells, x, domain)
     domain = ufl.Mesh(basix.ufl.element("Lagrange", cell_name, degree, shape=(gdim,)))
     return dolfinx.mesh.create_mesh(comm, cells, x, domain, **kw)
