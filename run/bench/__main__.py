@@ -7,7 +7,7 @@ profile:  where the time goes (docs/performance.md)
 scaling:  time per step against unknowns, LU and the fieldsplit, 1 and 2 ranks (docs/scaling.{md,json})
 curved:   closed surfaces: accuracy against cost, hard cases, time per step (docs/curved.md)
 tensor:   scalar, 2-tensor and Q-tensor fields, the LdG-Helfrich sphere (docs/tensor.md)
-compile:  form compilation per scene family, first run and cached (docs/compile_debianN.md)
+compile:  form compilation per scene family, first, second and third process on one cache (docs/compile.{md,json})
 observers: the fixed grid (flow.observer = normal) on the hard cases and the strong twist (docs/observers.md)
 --quick writes *_quick files (a small version, minutes instead of tens of minutes).
 """
