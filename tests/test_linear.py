@@ -58,7 +58,8 @@ def final_state(case: str, linear: str, tmp):
     sections = {k: dict(v) for k, v in CASES[case].items()}
     sections.setdefault("solver", {})["linear"] = linear
     if linear == "lu":
-        sections["solver"]["reuse_preconditioner"] = 1     # plain LU: the reference
+        # plain LU: the reference (unless the case asks for a reuse)
+        sections["solver"].setdefault("reuse_preconditioner", 1)
     sc = scene(sections)
     r = Run(sc, tmp / linear, MPI.COMM_WORLD, echo=lambda *a, **k: None, overwrite=True)
     r.execute()
@@ -95,6 +96,39 @@ def test_linear_solver_matches_lu(linear, case, shared_tmp):
     assert counters["linear_iterations"] > counters["newton_iterations"]   # (GMRES ran)
     assert counters["pc"] == counters["expected_pc"], counters
     assert counters.get("blr") == counters.get("expected_blr"), counters
+
+
+@pytest.mark.parametrize("scheme", ["euler", "linear-euler"])
+def test_constraint_woodbury_preconditioner_is_exact(scheme, shared_tmp):
+    """The area penalty's rank-one Jacobian part goes into the LU by the Woodbury identity
+    (run.solvers.woodbury): with the assembled operator every Newton step takes exactly one
+    Krylov iteration (fully and linearly implicit steps), and the fully implicit state equals
+    that of the matrix-free operator around the reused LU of the sparse part (another
+    operator, another preconditioner) to the solver tolerance."""
+    states, counters = {}, {}
+    for jac in ("assembled", "matrix-free"):
+        sections = {k: dict(v) for k, v in CASES["sphere-helfrich"].items()}
+        # assembled: a fresh factorization at every Newton iteration, so that the corrected
+        # one is exact; matrix-free: reused over 5 (it needs a reused preconditioner)
+        sections["solver"] = {"jacobian": jac,
+                              "reuse_preconditioner": 1 if jac == "assembled" else 5}
+        sections["time"]["scheme"] = scheme
+        CASES[f"_{jac}_{scheme}"] = sections
+        try:
+            states[jac], counters[jac] = final_state(f"_{jac}_{scheme}", "lu",
+                                                     shared_tmp / jac / scheme)
+        finally:
+            del CASES[f"_{jac}_{scheme}"]
+    c = counters["assembled"]
+    assert c["pc"] == "python" and c["linear_iterations"] == c["newton_iterations"], c
+    # (matrix-free: GMRES on differenced residuals, no Woodbury correction)
+    assert counters["matrix-free"]["pc"] == "lu", counters["matrix-free"]
+    if scheme == "euler":
+        # (a linearly implicit step is defined by its operator: lagged, the assembled one
+        # stays J(y~) and the differenced one follows the iterate, two different schemes
+        # of the same order, run.solvers.schemes)
+        scale = np.abs(states["assembled"]).max()
+        assert np.abs(states["assembled"] - states["matrix-free"]).max() <= 1e-7 * scale
 
 
 def test_fieldsplit_is_refused_on_closed_surfaces(shared_tmp):

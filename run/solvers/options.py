@@ -6,6 +6,14 @@ from __future__ import annotations
 
 from run.process import petsc_options
 
+#: the linearly implicit steps (run.solvers.schemes, ``iterations``): the Jacobian once per
+#: step (a lag above any iteration count; the lag restarts at every nonlinear solve), full
+#: steps (the iterations are the scheme, not a globalization) and accurate linear solves
+#: (the forcing terms of inexact Newton would be the scheme's error here)
+LINEARLY_IMPLICIT = {"snes_lag_jacobian": 1000, "snes_linesearch_type": "basic",
+                     "snes_ksp_ew": "false", "ksp_rtol": 1e-5,
+                     "ksp_atol": 1e-11}
+
 
 def stepper_options(problem, scheme, adaptive: bool, dt_min: float, dt_max: float, linear,
                     matrix_free: bool, plain_lu: bool, petsc_table: dict):
@@ -49,6 +57,8 @@ def stepper_options(problem, scheme, adaptive: bool, dt_min: float, dt_max: floa
     for k in [k for k in defaults if k.startswith(("fieldsplit_", "mat_mumps_"))]:
         persistent[k] = defaults.pop(k)
     defaults.update(scheme.options)
+    if scheme.iterations:
+        defaults.update(LINEARLY_IMPLICIT)
     defaults["ts_adapt_type"] = "basic" if adaptive else "none"
     defaults["ts_adapt_dt_min"] = dt_min
     defaults["ts_adapt_dt_max"] = dt_max

@@ -29,6 +29,7 @@ from run.process.errors import InputError, RunStopped
 from run.solvers.jacobian import RankOne, Refresh, reuse_interval
 from run.solvers.linear import DIFFERENTIAL
 from run.solvers.options import stepper_options
+from run.solvers import woodbury
 
 
 class TimeStepper:
@@ -59,11 +60,14 @@ class TimeStepper:
         # the reused (or geometry-frozen) preconditioner: the Jacobian's sparsity, own values
         self.P_mat = p.create_jacobian() if self.reuse > 1 or self.matrix_free else None
         self._good = None
-        # (the matrix-free operator differences the whole residual, constraints included)
+        # the constraints' dense rank-one part, applied on top of the assembled Jacobian and
+        # put into its LU preconditioner by the Woodbury identity (the matrix-free operator
+        # differences the whole residual, constraints included)
         self.rank_one = RankOne(
             self.J_mat, [compat.compile_form(dQ) for dQ in p.dQ_forms],
             None if p.dQ_cols is p.dQ_forms else [compat.compile_form(a) for a in p.dQ_cols]) \
             if p.constraints and not self.matrix_free else None
+        self.woodbury = None
         defaults, persistent = stepper_options(
             p, scheme, adaptive, dt_min, dt_max, linear, self.matrix_free,
             plain_lu=self.reuse == 1 and self.rank_one is None, petsc_table=self.petsc_table)
@@ -89,8 +93,20 @@ class TimeStepper:
         ts.setSolution(self.x)
         try:
             ts.setFromOptions()
+            if scheme.iterations:
+                ts.getSNES().setConvergenceTest(_FixedIterations(scheme.iterations))
             if linear is not None and linear.configure is not None:
                 linear.configure(self, ts.getSNES().getKSP().getPC())
+            ksp = ts.getSNES().getKSP()
+            # the Woodbury correction makes the LU of the assembled part exact for the shell
+            # operator (one Krylov iteration per Newton step). Not under the matrix-free
+            # operator: with inexact (EW) Newton the first Krylov iterate then already meets
+            # the forcing term and Newton takes the stale factorization's steps (FO-Helfrich
+            # sphere, t = 0 to 0.3: 671 Newton iterations and 8 failed solves, against 464
+            # and 1 without it; docs/linear_implicit.md)
+            if (self.rank_one is not None
+                    and ksp.getPC().getType() in ("lu", "cholesky")):
+                self.woodbury = woodbury.wrap(ksp, self.rank_one)
             ts.setUp()
         except PETSc.Error as e:
             self.release_options()
@@ -204,8 +220,11 @@ class TimeStepper:
         self.p.assemble_jacobian(A)
         if self.rank_one is not None:
             self.rank_one.update(self.p.mobility_value, self.p.constraints)
+            if self.woodbury is not None:
+                self.woodbury.invalidate()
             J.assemble()   # (the shell: bumps its state so that the solver sees the new A)
             if P == A:
+                self.timings["assemble_J"] += time.perf_counter() - t0
                 return True
         if P != A and self.refresh(ts, shift):
             # re-assembling bumps P's state, so PETSc refactors it; otherwise the factorization
@@ -250,3 +269,24 @@ class TimeStepper:
                 "failed_nonlinear_solves": ts.getSNESFailures(),
                 "folded_newton_iterates": self.tangled_iterates,
                 "preconditioner_builds": self.refresh.builds}
+
+
+class _FixedIterations:
+    """SNES convergence test of a linearly implicit step (run.solvers.schemes): converged
+    after ``m`` iterations on the step's one Jacobian, or earlier at the SNES's absolute
+    tolerance; a non-finite residual (a folded iterate, a stop request) fails the solve, so
+    TS retries with a smaller step."""
+
+    def __init__(self, m: int):
+        self.m = m
+
+    def __call__(self, snes, its, norms):
+        fnorm = norms[2]
+        reason = PETSc.SNES.ConvergedReason
+        if not np.isfinite(fnorm):
+            return reason.DIVERGED_FNORM_NAN
+        if fnorm <= snes.getTolerances()[1]:
+            return reason.CONVERGED_FNORM_ABS
+        if its >= self.m:
+            return reason.CONVERGED_ITS
+        return reason.ITERATING
