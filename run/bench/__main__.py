@@ -1,4 +1,4 @@
-"""python3 -m run.bench {accuracy,schemes,hard,profile,scaling,curved,tensor,compile,observers} [--quick] [--docs DIR] [--work DIR]
+"""python3 -m run.bench {accuracy,schemes,hard,profile,scaling,curved,tensor,compile,observers,steps} [--quick] [--docs DIR] [--work DIR]
 
 accuracy: error against wall time (docs/accuracy.{csv,png,md})
 schemes:  time schemes' work-precision on the paper's 1D scene, start-up (docs/schemes.{json,png,md})
@@ -9,6 +9,7 @@ curved:   closed surfaces: accuracy against cost, hard cases, time per step (doc
 tensor:   scalar, 2-tensor and Q-tensor fields, the LdG-Helfrich sphere (docs/tensor.md)
 compile:  form compilation per scene family, first, second and third process on one cache (docs/compile.{md,json})
 observers: the fixed grid (flow.observer = normal) on the hard cases and the strong twist (docs/observers.md)
+steps:    the moving FO-Helfrich sphere: fully against linearly implicit steps by mesh level (docs/linear_implicit.{md,json})
 --quick writes *_quick files (a small version, minutes instead of tens of minutes).
 """
 from __future__ import annotations
@@ -24,7 +25,7 @@ from run.process import cli
 #: benchmark name -> module of run.bench (each has main(quick, docs, work))
 BENCHES = {"accuracy": "accuracy", "schemes": "schemes", "hard": "hard", "profile": "profile",
            "scaling": "scaling", "curved": "curved", "tensor": "tensor", "compile": "compile",
-           "observers": "observers"}
+           "observers": "observers", "steps": "steps"}
 
 
 def _main(ctx, argv):
