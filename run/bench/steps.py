@@ -6,8 +6,11 @@ schemes (run.solvers.schemes), by mesh level (docs/linear_implicit.{md,json}).
    per step, Newton and Krylov iterations, factorization and assembly, peak memory and memory
    per unknown, E(t_end) (the accuracy: both schemes against each other), and the exponent
    of time per step against vertices fitted between consecutive levels.
-2. Whole adaptive runs on level 3, t = 0 to ``T_WHOLE``: steps, rejections, failed solves,
-   wall time and E at the end, with the energy law's worst mismatch.
+2. Whole adaptive runs on level 3, t = 0 to ``T_WHOLE``: steps, Newton and Krylov
+   iterations, wall time and E at the end.
+3. The LdG-Helfrich vesicle (run/extensions/ldg_helfrich.py, 642 vertices, t = 0 to 100; as
+   a user runs it) with the default and the linearly implicit Euler step: wall time, steps,
+   the energy terms at the end and the defects' pairwise angles (--quick: t = 0 to 2).
 """
 from __future__ import annotations
 
@@ -19,6 +22,7 @@ from run.outdir import atomic_text
 from run.output.formats import md_table
 
 from .common import machine, profile_process
+from .tensor import final_defects, script_run
 
 SCENE = "sphere_fo_helfrich"
 STEPS, DT = 3, 1e-4
@@ -62,6 +66,24 @@ def _whole():
     return rows
 
 
+def _ldg(work: Path, quick: bool):
+    rows = []
+    for name, sets in (("euler (default)", []), ("linear-euler", ["time.scheme=linear-euler"])):
+        out = work / f"ldg_{sets[0].split('=')[1] if sets else 'euler'}"
+        res = script_run(out, sets + ["output.vtk=false"]
+                         + (["time.t_end=2", "output.times=[0.0,2.0]"] if quick else []))
+        s = res["summary"]
+        _, t_last, ang = final_defects(out)
+        rows.append({"variant": name, "exit": res["code"], "status": s.get("status"),
+                     "t_end": t_last, "counters": s.get("counters", {}),
+                     "stepping_s": (s.get("wall_time_s") or {}).get("time_stepping"),
+                     "E_end": {k: v for k, v in (s.get("final") or {}).items()
+                               if k.startswith("E_") or k == "energy"},
+                     "angles": ang})
+        print(f"  LdG-Helfrich {name}: {rows[-1]['stepping_s']}", flush=True)
+    return rows
+
+
 def _exponents(rows):
     """log(t2/t1)/log(N2/N1) of time per step between consecutive levels, per variant."""
     out = {}
@@ -78,9 +100,11 @@ def main(quick: bool, docs: Path, work: Path):
     levels = (3, 4) if quick else (3, 4, 5)
     fixed = _fixed(levels)
     whole = [] if quick else _whole()
+    ldg = _ldg(work, quick)
     suffix = "_quick" if quick else ""
     atomic_text(docs / f"linear_implicit{suffix}.json",
-                json.dumps({"fixed": fixed, "whole": whole, "machine": machine()}, indent=1))
+                json.dumps({"fixed": fixed, "whole": whole, "ldg": ldg, "machine": machine()},
+                           indent=1))
     default = next(iter(VARIANTS))
     lines = [f"# Linearly implicit steps on the moving FO-Helfrich sphere ({machine()})", "",
              f"Command: `python3 -m run.bench steps{' --quick' if quick else ''}`. Scene "
@@ -122,4 +146,18 @@ def main(quick: bool, docs: Path, work: Path):
                  else "", f"{w['energy']:.8g}" if "energy" in w else "",
                  f"{w.get('load_1min', float('nan')):.1f}"])) for w in whole]
         lines += [md_table(body, head)]
+    lines += ["", "## The LdG-Helfrich vesicle (run/extensions/ldg_helfrich.py "
+              "run/scenes/sphere_ldg_helfrich.toml, 642 vertices)", ""]
+    head = ["variant", "exit", "t_end", "steps", "Newton", "Krylov", "failed solves",
+            "time stepping s", "ratio to default", "energy", "defect angles (deg)"]
+    ref = ldg[0].get("stepping_s")
+    body = [dict(zip(head, [r["variant"], r["exit"], r["t_end"], r["counters"].get("steps"),
+                            r["counters"].get("newton_iterations"),
+                            r["counters"].get("linear_iterations"),
+                            r["counters"].get("failed_nonlinear_solves"),
+                            f"{r['stepping_s']:.1f}" if r["stepping_s"] else "",
+                            f"{ref / r['stepping_s']:.2f}" if ref and r["stepping_s"] else "",
+                            f"{r['E_end'].get('energy', float('nan')):.8g}",
+                            ", ".join(f"{a:.1f}" for a in r["angles"])])) for r in ldg]
+    lines += [md_table(body, head)]
     atomic_text(docs / f"linear_implicit{suffix}.md", "\n".join(lines) + "\n")

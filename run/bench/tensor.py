@@ -144,7 +144,7 @@ def hard(work: Path, quick: bool) -> list[dict]:
     return rows
 
 
-def _script(out: Path, sets: list[str]) -> dict:
+def script_run(out: Path, sets: list[str]) -> dict:
     """The extension script as a user runs it (a subprocess); its summary and files (with
     GAUGEFLOW_BENCH_RESUME=1 a completed run of the same settings is kept)."""
     import os
@@ -169,6 +169,22 @@ def _script(out: Path, sets: list[str]) -> dict:
     return {"code": p.returncode, "summary": s, "wall": wall, "line": p.stdout.strip()[-300:]}
 
 
+def final_defects(out: Path):
+    """(rows of defects.csv, the last time in it, the sorted pairwise angles in degrees of
+    the defects at that time seen from their centroid: 109.5 for a tetrahedron)."""
+    d = list(csv.reader((out / "defects.csv").open()))[1:] if (out / "defects.csv").exists() \
+        else []
+    t_last = max(float(x[0]) for x in d) if d else float("nan")
+    P = np.array([[float(v) for v in x[1:4]] for x in d if float(x[0]) == t_last])
+    ang = []
+    if len(P) > 1:
+        c = P - P.mean(axis=0)
+        c /= np.linalg.norm(c, axis=1)[:, None]
+        ang = sorted(float(np.degrees(np.arccos(np.clip(c[i] @ c[j], -1, 1))))
+                     for i in range(len(c)) for j in range(i + 1, len(c)))
+    return d, t_last, ang
+
+
 def ldg(work: Path, quick: bool) -> list[dict]:
     rows = []
     # material and upper-upper: under normal motion G[V] = -v II is symmetric, so A[V] = 0 and
@@ -176,19 +192,10 @@ def ldg(work: Path, quick: bool) -> list[dict]:
     for g in ("material", "upper-upper"):
         out = work / f"ldg_{g}"
         sets = [f"flow.gauge={g}"] + (["time.t_end=2", "output.times=[0.0,2.0]"] if quick else [])
-        res = _script(out, sets)
+        res = script_run(out, sets)
         e = read_energy_csv(out / "energy.csv")
         terms = [k for k in e if k.startswith("E_")]
-        d = list(csv.reader((out / "defects.csv").open()))[1:] if (out / "defects.csv").exists() \
-            else []
-        t_last = max(float(x[0]) for x in d) if d else float("nan")
-        P = np.array([[float(v) for v in x[1:4]] for x in d if float(x[0]) == t_last])
-        ang = []
-        if len(P) > 1:
-            c = P - P.mean(axis=0)
-            c /= np.linalg.norm(c, axis=1)[:, None]
-            ang = sorted(float(np.degrees(np.arccos(np.clip(c[i] @ c[j], -1, 1))))
-                         for i in range(len(c)) for j in range(i + 1, len(c)))
+        d, t_last, ang = final_defects(out)
         geo = res["summary"].get("geometry") or {}
         rows.append({"gauge": g, "exit": res["code"], "status": res["summary"].get("status"),
                      "t_end": float(e["t"][-1]), "steps": len(e["t"]) - 1,
