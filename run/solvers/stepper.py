@@ -108,6 +108,7 @@ class TimeStepper:
                     and ksp.getPC().getType() in ("lu", "cholesky")):
                 self.woodbury = woodbury.wrap(ksp, self.rank_one)
             ts.setUp()
+            self._start_up(ts)
         except PETSc.Error as e:
             self.release_options()
             given = {k: v for k, v in petsc_options.command_line_options().items()
@@ -143,14 +144,18 @@ class TimeStepper:
         "all" (the material observer's default): every block. mu ~ dE/dq is algebraic (index
         1) and fixed by the state, so its error is the state's error in a stronger norm; measuring it makes the
         step control stricter (and the energy law hold better, docs/schemes.md).
-        "differential" (the default of an observer on a closed surface,
-        run.scene.Scene.error_control): u and q only (IDA's suppressalg). For very tight tolerances: Newton's
+        "differential" (the default of an observer on a closed surface and of atol below
+        Newton's, run.scene.Scene.error_control): u and q only (IDA's suppressalg). For very tight tolerances: Newton's
         error in mu (~ M^-1 F, the residual over the mass matrix) does not shrink with the
         step, and measured on mu it can hold the estimate above the tolerance at any step and
         drive the step to dt_min. A tolerance of 1e300 removes a component from PETSc's
-        weighted norm."""
+        weighted norm.
+        With "all", the first steps of a multistep scheme still measure u and q only
+        (_start_up): their estimate includes the initial state."""
         differential = self.p.owned_entries(True)
-        if error_control == "all" or len({n in DIFFERENTIAL for n in self.p.names}) < 2:
+        self._measure_all_later = None
+        self._startup_steps = 0
+        if len({n in DIFFERENTIAL for n in self.p.names}) < 2:
             ts.setTolerances(rtol=rtol, atol=atol)
             return
         va, vr = self.x.duplicate(), self.x.duplicate()
@@ -160,6 +165,32 @@ class TimeStepper:
         del a, r
         self._tolerance_vecs = (vr, va)
         ts.setTolerances(rtol=vr, atol=va)
+        if error_control == "all":
+            self._measure_all_later = (rtol, atol)
+
+    def _start_up(self, ts):
+        """"all" measures the algebraic blocks only from the first step whose error estimate
+        no longer involves the initial state: TSBDF of order k estimates its first k + 1
+        steps from histories that contain t = 0 (TSBEULER has no estimate for its first
+        step). The interpolated initial data carry a grid-scale part in the stiffest modes
+        (decay rates ~ h^-4 for the convected gauges), which the first implicit step damps
+        below the tolerance in u and q; mu, a second-order operator of q, sees it amplified
+        by ~ h^-2, and its estimate stays at that part's size until dt ~ 1/rate, which can
+        be below dt_min."""
+        if self._measure_all_later is None:
+            return
+        if ts.getType() == PETSc.TS.Type.BDF:
+            self._startup_steps = PETSc.Options(self.prefix).getInt("ts_bdf_order", 2) + 1
+        else:
+            self._measure_all()
+
+    def _measure_all(self):
+        rtol, atol = self._measure_all_later
+        vr, va = self._tolerance_vecs
+        vr.set(rtol)
+        va.set(atol)
+        self._measure_all_later = None
+        self._startup_steps = 0
 
     def unused_options(self) -> list[str]:
         """The user's options under our prefix (command line and [petsc] table) that no
@@ -247,6 +278,8 @@ class TimeStepper:
                 "(if you gave -gf_ts/-gf_snes/-gf_ksp/-gf_pc options, they may not suit this "
                 "implicit DAE)", t) from None
         reason = self.ts.getConvergedReason()
+        if self._startup_steps and self.ts.getStepNumber() >= self._startup_steps:
+            self._measure_all()
         self._load(self.x)
         return reason
 
