@@ -93,10 +93,13 @@ class TimeLoop:
             snaps.pop(0)
         self.E0 = E["energy"]
         if tm.adaptive and law["rate_predicted"] < 0:
-            # TSAdapt has no error estimate for the first step: start with a step over which
-            # the energy changes by at most 1% (very fast initial transients, e.g. cells
-            # compressed 10:1, would otherwise be stepped over blindly)
-            dt0 = min(tm.dt, max(tm.dt_min, 1e-2 * abs(self.E0 / law["rate_predicted"])))
+            # TSAdapt has no error estimate for implicit Euler's first step: start with a step
+            # over which the energy changes by at most 1% (very fast initial transients, e.g.
+            # cells compressed 10:1, would otherwise be stepped over blindly), and by at most
+            # sqrt(rtol): the first step's error in E is ~ (its energy change)^2 times
+            # E E''/E'^2, which is ~ 1 where the flow relaxes from t = 0
+            change = min(1e-2, tm.rtol ** 0.5)
+            dt0 = min(tm.dt, max(tm.dt_min, change * abs(self.E0 / law["rate_predicted"])))
             self.stepper.ts.setTimeStep(dt0)
         return law
 
