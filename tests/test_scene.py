@@ -127,3 +127,22 @@ def test_a_validated_scene_is_frozen_typed_and_says_what_it_is():
                             "energy": {"sigma": 1.0}})
     assert not g.has_field and g.gauge is None and g.consistent and g.active_terms == (
         "surface_tension",)
+
+
+def test_auto_error_control():
+    """time.error_control = "auto": every block for the material observer, u and q only for
+    an observer on a closed surface and for time.atol below Newton's absolute tolerance,
+    whose value the scene keeps without importing PETSc (run.scene.scene.NEWTON_ATOL)."""
+    from run.process.petsc_options import DEFAULT_PETSC
+    from run.scene.scene import NEWTON_ATOL
+    assert NEWTON_ATOL == DEFAULT_PETSC["snes_atol"]
+    flat = ROOT / "run/scenes/flat_twist_1d.toml"
+    sphere = ROOT / "run/scenes/sphere_fo_helfrich.toml"
+    for path, over, control in [
+            (flat, [], "all"), (flat, ["time.rtol=1e-12", "time.atol=1e-10"], "all"),
+            (flat, ["time.atol=1e-11"], "differential"),
+            (flat, ["flow.observer=normal"], "all"), (sphere, [], "all"),
+            (sphere, ["flow.observer=normal"], "differential"),
+            (flat, ["time.atol=1e-11", "time.error_control=all"], "all"),
+            (sphere, ["flow.observer=normal", "time.error_control=all"], "all")]:
+        assert scene_mod.load(path, over).error_control == control, (path.name, over)

@@ -25,6 +25,12 @@ from functools import cached_property
 from typing import Any
 
 
+#: Newton's absolute tolerance on the residual norm, snes_atol of
+#: run.process.petsc_options.DEFAULT_PETSC (which imports PETSc; tests/test_scene.py checks
+#: that they agree)
+NEWTON_ATOL = 1e-10
+
+
 def _frozen(v):
     """Lists (TOML arrays) as tuples, recursively, so that a section is immutable."""
     if isinstance(v, list):
@@ -268,13 +274,18 @@ class Scene:
     def error_control(self) -> str:
         """time.error_control: "auto" is "differential" for an observer on a closed surface
         (its algebraic blocks held the moving sphere's step 100x below the material
-        observer's) and "all" otherwise (on the fixed flat grid "differential" took 2x larger
-        steps with the energy law holding only to 11 % over the Q-tensor scene's run;
-        run.solvers.stepper)."""
+        observer's) and for time.atol below Newton's absolute tolerance (NEWTON_ATOL:
+        Newton's error in mu is then at the tolerance, and measured on mu it holds BDF4/5
+        at tiny steps mid-run); "all" otherwise: the stricter control, which keeps E and the
+        energy law more accurate at a given tolerance (on the fixed flat grid
+        "differential" took 2x larger steps with the energy law holding only to 11 % over
+        the Q-tensor scene's run). run.solvers.stepper says which blocks each measures."""
         e = self.time.error_control
         if e != "auto":
             return e
-        return "differential" if self.flow.observer != "material" and self.closed else "all"
+        if self.flow.observer != "material" and self.closed:
+            return "differential"
+        return "differential" if self.time.atol < NEWTON_ATOL else "all"
 
     @property
     def preconditioner(self) -> str:
