@@ -96,9 +96,10 @@ class TimeLoop:
             # TSAdapt has no error estimate for implicit Euler's first step: start with a step
             # over which the energy changes by at most 1% (very fast initial transients, e.g.
             # cells compressed 10:1, would otherwise be stepped over blindly), and by at most
-            # sqrt(rtol): the first step's error in E is ~ (its energy change)^2 times
-            # E E''/E'^2, which is ~ 1 where the flow relaxes from t = 0
-            change = min(1e-2, tm.rtol ** 0.5)
+            # 10 rtol: the first step's error in E is ~ (its energy change)^2 E E''/(2 E'^2),
+            # and E E''/E'^2 is large where a fast transient relaxes from t = 0 (~ 70 for the
+            # faceted ellipsoid's Willmore flow); the steps after it are estimated and grow
+            change = min(1e-2, 10 * tm.rtol)
             dt0 = min(tm.dt, max(tm.dt_min, change * abs(self.E0 / law["rate_predicted"])))
             self.stepper.ts.setTimeStep(dt0)
         return law
