@@ -1,12 +1,14 @@
 """Tight tolerances (time.rtol = 1e-7, time.atol = 1e-9, the error control left at "auto")
-with every time scheme of the registry on every shipped scene family: the run completes and
-its energies agree with a reference at 1000x tighter tolerances.
+with every time scheme of the registry on the shipped scene families (flat 1D vector, flat 1D
+general 2-tensor, flat 2D, the fixed sphere): the run completes and its energy's decrease
+agrees with a reference at 1000x tighter tolerances.
 
-The general 2-tensor on the flat 1D scene (P2, 100 cells, upper-upper gauge, a field that is
-not symmetric) is the case that stopped: every BDF scheme measured mu at its first steps,
-whose estimate then holds the grid-scale part of the interpolated initial data (decay rates
-~ h^-4 for the convected gauges) until dt ~ 1e-11, below dt_min (run.solvers.stepper,
-_start_up). Below Newton's absolute tolerance "auto" measures u and q only
+The general 2-tensor (P2, 100 cells, upper-upper gauge, a field that is not symmetric) is the
+case that stopped at t = 3e-10: every BDF scheme measured mu from its first step, and that
+estimate holds the grid-scale part of the interpolated initial data (decay rates ~ h^-4 for
+the convected gauges) until dt ~ 1e-11, below dt_min (run.solvers.stepper, _start_up).
+Implicit Euler has no estimate for its first step, whose size the energy change alone set
+(run.driver.timeloop). Below Newton's absolute tolerance "auto" measures u and q only
 (run.scene.Scene.error_control): test_atol_below_newtons_picks_the_differential_control.
 """
 from __future__ import annotations
@@ -41,7 +43,7 @@ FAMILIES = {
                                            "flow": {"gauge": "upper-upper"},
                                            "discretization": {"degree": 2}}, 1e-4, 5e-5),
     "flat-2d-vector": ("flat_twist_2d", {"flow": {"gauge": "jaumann"},
-                                         "surface": {"cells": [6, 30]}}, 2e-4, 1e-4),
+                                         "surface": {"cells": [4, 20]}}, 2e-4, 1e-4),
     "fixed-sphere-vector": ("sphere_fo_fixed", {"surface": {"refinement": 2}}, 2e-4, 1e-4),
 }
 
@@ -89,8 +91,8 @@ def test_tight_tolerances_complete_and_are_accurate(scheme, family, references, 
     assert status == "completed", status
     ref_status, E_ref, _ = references[family]
     assert ref_status == "completed", ref_status
-    # the energy's decrease from t = 0 to each snapshot, relative: BDF 1e-9 - 2e-5, implicit
-    # Euler 3e-5 - 8e-5 (with its unchecked first step as it was, 9e-4 - 9e-3)
+    # the energy's decrease from t = 0 to each snapshot, relative: BDF 3e-9 - 1.3e-6,
+    # implicit Euler 2e-5 - 7e-5 (with its unchecked first step as it was, 9e-4 - 1e-2)
     err = max(abs((a - E[0]) - (b - E_ref[0])) / abs(b - E_ref[0])
               for a, b in zip(E[1:], E_ref[1:]))
     assert err < 4e-4, (E, E_ref, err)
