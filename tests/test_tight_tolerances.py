@@ -14,8 +14,10 @@ Implicit Euler has no estimate for its first step, whose size the energy change 
 from __future__ import annotations
 
 import tomllib
+from pathlib import Path
 
 import pytest
+from mpi4py import MPI
 
 from run import scene as scene_mod
 from run.driver.run import Run
@@ -63,18 +65,21 @@ def family_scene(family: str, time: dict):
 
 
 def energies(sc, out):
-    """(status, E at the snapshots, the error control that was used)."""
+    """(status, E at the snapshots, the error control that was used), on every rank."""
     r = Run(sc, out, echo=lambda *a, **k: None)
     try:
         r.execute()
     except RunStopped as e:         # say which stop, with its message, in the assert
         return f"stopped ({e.kind}): {e}", None, sc.error_control
-    return r.status, [s["energy"] for s in r.snapshots.states], sc.error_control
+    snaps = sc.output.times
+    E = [row["energy"] for row in r.log.rows if min(abs(row["t"] - t) for t in snaps) < 1e-14]
+    assert len(E) == len(snaps), (E, snaps)
+    return r.status, E, sc.error_control
 
 
 @pytest.fixture(scope="module")
 def references(tmp_path_factory):
-    out = tmp_path_factory.mktemp("refs")
+    out = Path(MPI.COMM_WORLD.bcast(str(tmp_path_factory.mktemp("refs")), root=0))
     return {f: energies(family_scene(f, REFERENCE), out / f) for f in FAMILIES}
 
 
@@ -85,8 +90,9 @@ ON_2_RANKS = {("bdf5", "flat-1d-tensor"), ("bdf2", "flat-2d-vector")}
 @pytest.mark.parametrize("scheme,family", [
     pytest.param(s, f, id=f"{s}-{f}", marks=[pytest.mark.mpi] if (s, f) in ON_2_RANKS else [])
     for s in SCHEMES for f in FAMILIES])
-def test_tight_tolerances_complete_and_are_accurate(scheme, family, references, tmp_path):
-    status, E, control = energies(family_scene(family, {"scheme": scheme, **TIGHT}), tmp_path)
+def test_tight_tolerances_complete_and_are_accurate(scheme, family, references, shared_tmp):
+    status, E, control = energies(family_scene(family, {"scheme": scheme, **TIGHT}),
+                                  shared_tmp)
     assert control == "all"          # (auto, for these tolerances and the material observer)
     assert status == "completed", status
     ref_status, E_ref, _ = references[family]
