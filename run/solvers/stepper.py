@@ -108,7 +108,7 @@ class TimeStepper:
                     and ksp.getPC().getType() in ("lu", "cholesky")):
                 self.woodbury = woodbury.wrap(ksp, self.rank_one)
             ts.setUp()
-            self._start_up(ts)
+            self._start_up_scheme(ts)
         except PETSc.Error as e:
             self.release_options()
             given = {k: v for k, v in petsc_options.command_line_options().items()
@@ -150,47 +150,41 @@ class TimeStepper:
         step, and measured on mu it can hold the estimate above the tolerance at any step and
         drive the step to dt_min. A tolerance of 1e300 removes a component from PETSc's
         weighted norm.
-        With "all", the first steps of a multistep scheme still measure u and q only
-        (_start_up): their estimate includes the initial state."""
-        differential = self.p.owned_entries(True)
-        self._measure_all_later = None
-        self._startup_steps = 0
+        With "all", the first step of a multistep scheme measures u and q only (_start_up)."""
+        self._tols = (rtol, atol)
+        self._start_up = False
         if len({n in DIFFERENTIAL for n in self.p.names}) < 2:
             ts.setTolerances(rtol=rtol, atol=atol)
             return
-        va, vr = self.x.duplicate(), self.x.duplicate()
+        self._tolerance_vecs = (self.x.duplicate(), self.x.duplicate())
+        self._measure(every_block=error_control == "all")
+        ts.setTolerances(rtol=self._tolerance_vecs[0], atol=self._tolerance_vecs[1])
+        self._start_up = error_control == "all"
+
+    def _measure(self, every_block: bool):
+        vr, va = self._tolerance_vecs
+        rtol, atol = self._tols
+        if every_block:
+            vr.set(rtol)
+            va.set(atol)
+            return
+        differential = self.p.owned_entries(True)
         a, r = va.getArray(), vr.getArray()
         a[:], r[:] = 1e300, 0.0
         a[differential], r[differential] = atol, rtol
         del a, r
-        self._tolerance_vecs = (vr, va)
-        ts.setTolerances(rtol=vr, atol=va)
-        if error_control == "all":
-            self._measure_all_later = (rtol, atol)
 
-    def _start_up(self, ts):
-        """"all" measures the algebraic blocks only from the first step whose error estimate
-        no longer involves the initial state: TSBDF of order k estimates its first k + 1
-        steps from histories that contain t = 0 (TSBEULER has no estimate for its first
+    def _start_up_scheme(self, ts):
+        """"all" and a multistep scheme (TSBDF): the first step measures u and q only, and
+        the scheme restarts from its result (step), so that no estimate of the algebraic
+        blocks involves the initial state (TSBDF of order k would estimate its first k + 1
+        steps from histories that contain t = 0; TSBEULER has no estimate for its first
         step). The interpolated initial data carry a grid-scale part in the stiffest modes
         (decay rates ~ h^-4 for the convected gauges), which the first implicit step damps
         below the tolerance in u and q; mu, a second-order operator of q, sees it amplified
         by ~ h^-2, and its estimate stays at that part's size until dt ~ 1/rate, which can
         be below dt_min."""
-        if self._measure_all_later is None:
-            return
-        if ts.getType() == PETSc.TS.Type.BDF:
-            self._startup_steps = PETSc.Options(self.prefix).getInt("ts_bdf_order", 2) + 1
-        else:
-            self._measure_all()
-
-    def _measure_all(self):
-        rtol, atol = self._measure_all_later
-        vr, va = self._tolerance_vecs
-        vr.set(rtol)
-        va.set(atol)
-        self._measure_all_later = None
-        self._startup_steps = 0
+        self._start_up = self._start_up and ts.getType() == PETSc.TS.Type.BDF
 
     def unused_options(self) -> list[str]:
         """The user's options under our prefix (command line and [petsc] table) that no
@@ -268,6 +262,9 @@ class TimeStepper:
     def step(self, t: float):
         """One accepted TS step (PETSc retries failed solves with smaller steps); returns
         TS's converged reason (< 0: no step could be taken)."""
+        first = self._start_up and self.ts.getStepNumber() == 0    # (again after a rollback)
+        if first:
+            self._measure(every_block=False)
         try:
             self.ts.step()
         except PETSc.Error as e:
@@ -278,8 +275,9 @@ class TimeStepper:
                 "(if you gave -gf_ts/-gf_snes/-gf_ksp/-gf_pc options, they may not suit this "
                 "implicit DAE)", t) from None
         reason = self.ts.getConvergedReason()
-        if self._startup_steps and self.ts.getStepNumber() >= self._startup_steps:
-            self._measure_all()
+        if first and self.ts.getStepNumber() >= 1:
+            self._measure(every_block=True)
+            self.ts.restartStep()
         self._load(self.x)
         return reason
 
