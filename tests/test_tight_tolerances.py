@@ -6,7 +6,7 @@ agrees with a reference at 1000x tighter tolerances.
 The general 2-tensor (P2, 100 cells, upper-upper gauge, a field that is not symmetric) is the
 case that stopped at t = 3e-10: every BDF scheme measured mu from its first step, and that
 estimate holds the grid-scale part of the interpolated initial data (decay rates ~ h^-4 for
-the convected gauges) until dt ~ 1e-11, below dt_min (run.solvers.stepper, _start_up).
+the convected gauges) until dt ~ 1e-11, below dt_min (run.solvers.stepper, _start_up_scheme).
 Implicit Euler has no estimate for its first step, whose size the energy change alone set
 (run.driver.timeloop). Below Newton's absolute tolerance "auto" measures u and q only
 (run.scene.Scene.error_control): test_atol_below_newtons_picks_the_differential_control.
@@ -97,7 +97,7 @@ def test_tight_tolerances_complete_and_are_accurate(scheme, family, references, 
     assert status == "completed", status
     ref_status, E_ref, _ = references[family]
     assert ref_status == "completed", ref_status
-    # the energy's decrease from t = 0 to each snapshot, relative: BDF 3e-9 - 1.3e-6,
+    # the energy's decrease from t = 0 to each snapshot, relative: BDF 4e-10 - 4e-6,
     # implicit Euler 2e-5 - 7e-5 (with its unchecked first step as it was, 9e-4 - 1e-2)
     err = max(abs((a - E[0]) - (b - E_ref[0])) / abs(b - E_ref[0])
               for a, b in zip(E[1:], E_ref[1:]))

@@ -289,12 +289,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "energy_control": Key(bool, True, "consistent pairs: undo and halve a step that "
                               "raises the energy"),
         "error_control": Key(str, "auto", "blocks the local error estimate measures: \"all\" "
-                             "(u, q and the algebraic mu: the stricter control), "
-                             "\"differential\" (u and q only; for tolerances below ~1e-9, "
-                             "where Newton's error in mu would hold the step down) or "
+                             "(u, q and the algebraic mu: the stricter control; BDF's first "
+                             "step measures u and q), \"differential\" (u and q only) or "
                              "\"auto\" (differential for an observer on a closed surface, whose "
-                             "algebraic blocks held the moving sphere's step 100x down; all "
-                             "otherwise)", _one_of(["auto", "all", "differential"])),
+                             "algebraic blocks held the moving sphere's step 100x down, and for "
+                             "atol below Newton's absolute tolerance 1e-10, where Newton's "
+                             "error in mu would hold the step down; all otherwise)",
+                             _one_of(["auto", "all", "differential"])),
         "rtol": Key(NUM, 1e-3, "relative local error tolerance of the adaptivity", _positive),
         "atol": Key(NUM, 1e-3, "absolute local error tolerance of the adaptivity", _positive),
     },

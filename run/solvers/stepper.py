@@ -150,7 +150,8 @@ class TimeStepper:
         step, and measured on mu it can hold the estimate above the tolerance at any step and
         drive the step to dt_min. A tolerance of 1e300 removes a component from PETSc's
         weighted norm.
-        With "all", the first step of a multistep scheme measures u and q only (_start_up)."""
+        With "all", the first step of a multistep scheme measures u and q only
+        (_start_up_scheme)."""
         self._tols = (rtol, atol)
         self._start_up = False
         if len({n in DIFFERENTIAL for n in self.p.names}) < 2:
