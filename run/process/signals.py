@@ -61,12 +61,6 @@ def _handler(signum, frame):
     if _S.first is None:
         _S.first = signum
     if _S.mode == "setup":
-        if frame is not None and frame.f_code.co_filename.startswith("<frozen importlib"):
-            # inside the import machinery (e.g. the weakref callback of a module lock) an
-            # exception is not propagated but printed as "Exception ignored ... Traceback"
-            # (seen under load on Debian 13's Python 3.13): the signal is recorded, and the
-            # run stops at its next check, before the first step
-            return
         raise Interrupted(signum)
     if _S.mode == "stepping":
         for cb in list(_S.callbacks):
