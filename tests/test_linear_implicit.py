@@ -60,9 +60,30 @@ def test_order_and_energy_law_on_the_moving_sphere(scheme, reference, tmp_path):
         # the measured rate of a step against the prediction over it (the mean of the
         # predicted rates at its two ends), over the same late half of the interval for
         # every step (the first steps sit in the initial layer, at times that shrink with tau)
-        late = [row for row in rows if row["t"] >= T_END / 2 - 1e-12]
-        mismatch.append(max(abs(row["rate_measured"] - row["rate_predicted_step"])
-                            for row in late))
+        mismatch.append(_late_mismatch(rows, T_END / 2))
     assert min(rates(eE)) > order - 0.3, (eE, rates(eE))
     assert min(rates(eu)) > order - 0.3, (eu, rates(eu))
     assert min(rates(mismatch)) > 0.7, (mismatch, rates(mismatch))
+
+
+def _late_mismatch(rows, t_from):
+    return max(abs(row["rate_measured"] - row["rate_predicted_step"])
+               for row in rows if row["t"] >= t_from - 1e-12)
+
+
+@pytest.mark.parametrize("scheme", LINEAR, ids=LINEAR)
+def test_energy_law_at_larger_steps_as_the_fully_implicit_scheme(scheme, tmp_path):
+    """At steps of 2e-3 the area penalty's second variation matters: one iteration leaves
+    its modulus (s E0/Q0, s = 1e6) times it in the residual, and the measured rate missed the
+    predicted one by 168 on |rate| ~ 2 (linear-euler with one iteration); with the scheme's
+    iterations the mismatch is that of the fully implicit scheme of the same name (0.0912
+    against 0.0914 for Euler)."""
+    implicit = scheme.removeprefix("linear-")
+    m = {}
+    for name in (scheme, implicit):
+        sc = sphere("surface.refinement=1", f"time.scheme={name}", "time.dt=2e-3",
+                    "time.adaptive=false", "time.t_end=0.02", "output.times=[]")
+        r = run(sc, tmp_path / name)
+        assert r.status == "completed", r.summary.get("stop")
+        m[name] = _late_mismatch(r.log.rows, 0.01)
+    assert m[scheme] <= 1.5 * m[implicit], m
