@@ -37,15 +37,16 @@ VARIANTS = {  # name -> profile_one --set overrides
 VERTICES = {3: 642, 4: 2562, 5: 10242, 6: 40962, 7: 163842}
 
 
+def _sets(sets):
+    return [a for s in sets for a in ("--set", s)]
+
+
 def _fixed(levels):
     rows = []
     for level in levels:
         for name, sets in VARIANTS.items():
-            args = ["--scene", SCENE, "--refinement", str(level), "--steps", str(STEPS),
-                    "--dt", repr(DT)]
-            for s in sets:
-                args += ["--set", s]
-            r = profile_process(args)
+            r = profile_process(["--scene", SCENE, "--refinement", str(level), "--steps",
+                                 str(STEPS), "--dt", repr(DT)] + _sets(sets))
             r.update(variant=name, level=level, vertices=VERTICES[level])
             rows.append(r)
             print(f"  level {level} {name}: {r.get('per_step_s', r.get('error'))}",
@@ -56,10 +57,7 @@ def _fixed(levels):
 def _whole():
     rows = []
     for name, sets in VARIANTS.items():
-        args = ["--scene", SCENE, "--t-end", repr(T_WHOLE)]
-        for s in sets:
-            args += ["--set", s]
-        r = profile_process(args)
+        r = profile_process(["--scene", SCENE, "--t-end", repr(T_WHOLE)] + _sets(sets))
         r.update(variant=name)
         rows.append(r)
         print(f"  whole run {name}: {r.get('stepping_s', r.get('error'))}", flush=True)

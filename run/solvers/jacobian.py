@@ -76,6 +76,8 @@ class RankOne:
         self.cols = self.vecs if dQ_cols is None else \
             [fem_petsc.create_vector(f) for f in dQ_cols]
         self.coefs = []
+        #: bumped by every update (the Woodbury preconditioner rebuilds what it derived)
+        self.version = 0
 
     def mult(self, mat, x, y):
         self.A.mult(x, y)
@@ -85,6 +87,7 @@ class RankOne:
     def update(self, mobility: float, constraints):
         """b_i = dQ_i/du assembled at the state, c_i = lambda k_i / Q0_i."""
         self.coefs = [mobility * cst.modulus / cst.target for cst in constraints]
+        self.version += 1
         pairs = list(zip(self.vecs, self.forms))
         if self.col_forms is not None:
             pairs += list(zip(self.cols, self.col_forms))

@@ -246,12 +246,7 @@ class TimeStepper:
         self.p.assemble_jacobian(A)
         if self.rank_one is not None:
             self.rank_one.update(self.p.mobility_value, self.p.constraints)
-            if self.woodbury is not None:
-                self.woodbury.invalidate()
             J.assemble()   # (the shell: bumps its state so that the solver sees the new A)
-            if P == A:
-                self.timings["assemble_J"] += time.perf_counter() - t0
-                return True
         if P != A and self.refresh(ts, shift):
             # re-assembling bumps P's state, so PETSc refactors it; otherwise the factorization
             # of the old P is reused as the preconditioner of GMRES on the exact Jacobian J

@@ -17,8 +17,8 @@ A_c = [a_i] the columns', C = diag(c_i)):
 ``Woodbury`` is a PETSc python PC around the solver's own LU (whatever its options: MUMPS,
 block low rank), so the factorization is still reused across Newton iterations and steps;
 the vectors b_i, a_i and the coefficients c_i are those of the current Jacobian evaluation
-(RankOne.update), and Z is recomputed lazily at the first application after an update or a
-refactorization. The stepper uses it with the assembled operator only (run.solvers.stepper:
+(RankOne.update, which bumps its ``version``), and Z is recomputed lazily at the first
+application after an update or a refactorization. The stepper uses it with the assembled operator only (run.solvers.stepper:
 under the matrix-free operator with inexact Newton it made the Newton iterations worse).
 """
 from __future__ import annotations
@@ -30,7 +30,7 @@ from petsc4py import PETSc
 class Woodbury:
     """PETSc python-PC context: ``inner`` is the LU preconditioner of the assembled part,
     ``rank_one`` the run.solvers.jacobian.RankOne whose vectors and coefficients describe
-    the low-rank part (kept up to date by the stepper's Jacobian callback)."""
+    the low-rank part (updated by the stepper's Jacobian callback)."""
 
     def __init__(self, inner: PETSc.PC, rank_one):
         self.inner = inner
@@ -38,11 +38,7 @@ class Woodbury:
         self._Z = None          # A^-1 b_i of the current vectors and factorization
         self._S_inv = None
         self._inner_state = None
-
-    # -- kept current by the stepper -------------------------------------------------------
-    def invalidate(self):
-        """The low-rank vectors or coefficients changed (a new Jacobian evaluation)."""
-        self._Z = None
+        self._version = None    # rank_one.version Z was built for (None: build it again)
 
     # -- PETSc PC interface ----------------------------------------------------------------
     def setUp(self, pc):
@@ -52,29 +48,26 @@ class Woodbury:
         state = P.stateGet()
         if state != self._inner_state:      # P was reassembled: PETSc refactored it
             self._inner_state = state
-            self._Z = None
+            self._version = None
 
     def _build(self):
         r = self.rank_one
         B, Ac, c = r.vecs, r.cols, np.asarray(r.coefs, dtype=float)
-        self._Z = []
-        for b in B:
-            z = b.duplicate()
+        if self._Z is None or len(self._Z) != len(B):
+            self._Z = [b.duplicate() for b in B]     # (kept: rebuilt in place afterwards)
+        for b, z in zip(B, self._Z):
             self.inner.apply(b, z)
-            self._Z.append(z)
-        k = len(B)
-        S = np.diag(1.0 / c) if k else np.zeros((0, 0))
-        for i in range(k):
-            for j in range(k):
-                S[i, j] += Ac[i].dot(self._Z[j])
-        self._S_inv = np.linalg.inv(S) if k else S
+        # (apply builds only with a non-zero coefficient: the constraints are active)
+        S = np.diag(1.0 / c) + np.array([[a.dot(z) for z in self._Z] for a in Ac])
+        self._S_inv = np.linalg.inv(S)
 
     def apply(self, pc, x, y):
         self.inner.apply(x, y)
-        if not self.rank_one.coefs or not any(self.rank_one.coefs):
+        if not any(self.rank_one.coefs):
             return
-        if self._Z is None:
+        if self._version != self.rank_one.version:
             self._build()
+            self._version = self.rank_one.version
         w = np.array([a.dot(y) for a in self.rank_one.cols])
         coef = self._S_inv @ w
         for z, s in zip(self._Z, coef):
