@@ -12,6 +12,7 @@ import importlib.util
 import logging
 import os
 import sys
+import types
 from pathlib import Path
 
 SYSTEM_PYTHON = "/usr/bin/python3"
@@ -79,9 +80,59 @@ LOCAL_SIZE_ENV = ("OMPI_COMM_WORLD_LOCAL_SIZE", "MPI_LOCALNRANKS")
 
 
 def process_defaults():
-    """Environment defaults that must be set before MPI and PETSc (and so BLAS) are loaded."""
+    """Environment defaults that must be set before MPI and PETSc (and so BLAS) are loaded,
+    and the stand-in for pkg_resources, before UFL is imported."""
     singleton_mpi_defaults()
     blas_thread_defaults()
+    lazy_pkg_resources()
+
+
+class _Distribution:
+    """What pkg_resources.get_distribution(name) gives, for its version from
+    importlib.metadata; anything else from the real pkg_resources."""
+
+    def __init__(self, name: str):
+        from importlib import metadata
+        self._name = name
+        self.version = metadata.version(name)
+
+    def __getattr__(self, attr):
+        return getattr(_real_pkg_resources().get_distribution(self._name), attr)
+
+
+class _PkgResourcesStandIn(types.ModuleType):
+    """pkg_resources until something uses more of it than get_distribution(name).version."""
+
+    def get_distribution(self, name):
+        if sys.modules.get("pkg_resources") is not self:
+            return _real_pkg_resources().get_distribution(name)
+        return _Distribution(name)
+
+    def __getattr__(self, attr):
+        return getattr(_real_pkg_resources(), attr)
+
+
+def _real_pkg_resources():
+    if isinstance(sys.modules.get("pkg_resources"), _PkgResourcesStandIn):
+        del sys.modules["pkg_resources"]
+    import pkg_resources
+    return pkg_resources
+
+
+def lazy_pkg_resources():
+    """UFL 2022.2 and FFCx 0.5 (Debian 12) import pkg_resources for their own version only
+    (pkg_resources.get_distribution(name).version), and importing it scans every installed
+    distribution: about 0.1 s of every run's start. Until something uses more of it (cffi's
+    compiler through setuptools, on a form-cache miss), a stand-in answers from
+    importlib.metadata; then the real module is loaded and answers everything."""
+    if "pkg_resources" in sys.modules:
+        return
+    spec = importlib.util.find_spec("pkg_resources")
+    if spec is None:
+        return
+    stand_in = _PkgResourcesStandIn("pkg_resources")
+    stand_in.__spec__, stand_in.__file__ = spec, spec.origin
+    sys.modules["pkg_resources"] = stand_in
 
 
 def blas_thread_defaults():
@@ -112,6 +163,7 @@ def singleton_mpi_defaults():
     Only a default: a user's OMPI_MCA_pml wins, and runs under a launcher are left alone."""
     if not any(k in os.environ for k in LAUNCHER_ENV):
         os.environ.setdefault("OMPI_MCA_pml", "ob1")
+        os.environ.setdefault("OMPI_MCA_ess_singleton_isolated", "1")
 
 
 def init_petsc(prog: str, petsc_args: list[str]):
