@@ -50,7 +50,7 @@ def main(argv=None, prog: str | None = None):
     if prog is not None:
         import os
         sys.argv[0] = os.path.basename(prog)
-    cli.exit_after(run_main(argv))
+    cli.exit_after(run_main(argv), teardown=True)
 
 
 def surfaces():

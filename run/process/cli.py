@@ -196,11 +196,17 @@ def quiet_print(*a, **k):
         _stdout_ok[0] = False
 
 
-def exit_after(code: int):
+def exit_after(code: int, teardown: bool = False):
     """sys.exit for the entry points: everything is written, so signals that arrive from now
     on are ignored (Python resets the handlers it installed to the defaults while it shuts
     down -- but not ignored ones --, and a late Ctrl-C would then kill the process and
-    replace the exit code); and no 'Exception ignored ... BrokenPipeError' at shutdown."""
+    replace the exit code); and no 'Exception ignored ... BrokenPipeError' at shutdown.
+
+    Unless ``teardown`` (the public API's main, whose caller's code may go on), the process
+    then runs its exit handlers (PETSc's and MPI's finalization, logging, temporary files) and
+    leaves without the interpreter's own teardown, which frees every module and C++ object
+    one by one: ~0.05-0.09 s of a flat run, against 0.6 s in all. Every file of ours is
+    closed by then; a thread still running (none of ours) gets the normal shutdown."""
     import signal as _signal
     for s in signals.HANDLED:
         try:
@@ -215,4 +221,14 @@ def exit_after(code: int):
             os.dup2(devnull, sys.stdout.fileno())
         except OSError:
             pass
-    sys.exit(code)
+    import threading
+    if teardown or threading.active_count() > 1:
+        sys.exit(code)
+    import atexit
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(int(code or 0))
