@@ -60,3 +60,17 @@ def test_pkg_resources_is_loaded_only_when_used():
     out = subprocess.run([sys.executable, "-c", STAND_IN, str(ROOT)], capture_output=True,
                          text=True, check=True).stdout.split()
     assert out == ["_PkgResourcesStandIn", "0", "True", "True", "module", "True"], out
+
+
+def test_the_exit_without_teardown_finalizes_petsc(tmp_path):
+    """The entry points leave without the interpreter's teardown (run.process.cli.exit_after)
+    but still through PetscFinalize: -log_view's report reaches a pipe, and the exit code is
+    the run's."""
+    cmd = [sys.executable, "-m", "run", "run/scenes/flat_twist_1d.toml", "--out",
+           str(tmp_path / "out"), "--set", "time.t_end=1e-3", "--set", "output.vtk=false",
+           "--set", "output.plots=false"]
+    r = subprocess.run(cmd + ["-log_view"], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "gaugeflow: done" in r.stdout and "Event Stage" in r.stdout, r.stdout[-2000:]
+    r = subprocess.run(cmd + ["--set", "time.dt=-1"], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 2 and "time.dt" in r.stderr, (r.returncode, r.stderr)

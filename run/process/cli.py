@@ -226,9 +226,29 @@ def exit_after(code: int, teardown: bool = False):
         sys.exit(code)
     import atexit
     atexit._run_exitfuncs()
+    _finalize_petsc_and_mpi()
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
         except (OSError, ValueError):
             pass
+    try:
+        import ctypes
+        ctypes.CDLL(None).fflush(None)       # C stdio (PETSc's -log_view, ...)
+    except (OSError, AttributeError):
+        pass
     os._exit(int(code or 0))
+
+
+def _finalize_petsc_and_mpi():
+    """What petsc4py's and mpi4py's C-level exit hooks do at the end of the interpreter's
+    teardown: PetscFinalize (which prints -log_view, -options_left, ...), then MPI_Finalize
+    (a rank that exits without it makes mpirun report an error)."""
+    petsc = sys.modules.get("petsc4py.PETSc")
+    if petsc is not None and not petsc.Sys.isFinalized():
+        petsc._pre_finalize()
+        petsc._finalize()
+    mpi = sys.modules.get("mpi4py.MPI")
+    if mpi is not None and sys.modules["mpi4py"].rc.finalize is not False \
+            and mpi.Is_initialized() and not mpi.Is_finalized():
+        mpi.Finalize()
