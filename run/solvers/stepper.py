@@ -108,7 +108,7 @@ class TimeStepper:
                     and ksp.getPC().getType() in ("lu", "cholesky")):
                 self.woodbury = woodbury.wrap(ksp, self.rank_one)
             ts.setUp()
-            self._start_up_scheme(ts)
+            self._start_up_scheme(ts, adaptive)
         except PETSc.Error as e:
             self.release_options()
             given = {k: v for k, v in petsc_options.command_line_options().items()
@@ -175,17 +175,17 @@ class TimeStepper:
         a[differential], r[differential] = atol, rtol
         del a, r
 
-    def _start_up_scheme(self, ts):
-        """"all" and a multistep scheme (TSBDF): the first step measures u and q only, and
-        the scheme restarts from its result (step), so that no estimate of the algebraic
-        blocks involves the initial state (TSBDF of order k would estimate its first k + 1
-        steps from histories that contain t = 0; TSBEULER has no estimate for its first
-        step). The interpolated initial data carry a grid-scale part in the stiffest modes
+    def _start_up_scheme(self, ts, adaptive: bool):
+        """"all", adaptive steps and a multistep scheme (TSBDF): the first step measures u and
+        q only, and the scheme restarts from its result (step), so that no estimate of the
+        algebraic blocks involves the initial state (TSBDF of order k would estimate its
+        first k + 1 steps from histories that contain t = 0; TSBEULER has no estimate for its
+        first step; fixed steps use no estimate). The interpolated initial data carry a grid-scale part in the stiffest modes
         (decay rates ~ h^-4 for the convected gauges), which the first implicit step damps
         below the tolerance in u and q; mu, a second-order operator of q, sees it amplified
         by ~ h^-2, and its estimate stays at that part's size until dt ~ 1/rate, which can
         be below dt_min."""
-        self._start_up = self._start_up and ts.getType() == PETSc.TS.Type.BDF
+        self._start_up = self._start_up and adaptive and ts.getType() == PETSc.TS.Type.BDF
 
     def unused_options(self) -> list[str]:
         """The user's options under our prefix (command line and [petsc] table) that no
