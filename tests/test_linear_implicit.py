@@ -51,10 +51,10 @@ def test_order_and_energy_law_on_the_moving_sphere(scheme, reference, tmp_path):
         # consistent pair: the energy falls at every step
         assert np.all(np.diff(E) < 0.0), (dt, np.diff(E).max())
         # m iterations on one Jacobian per step (no failed solve here; TSBDF's start-up
-        # and its restart after the first step take two solves more)
+        # takes one solve more; fixed steps do not restart it after the first step)
         c = r.stepper.counters()
         assert c["failed_nonlinear_solves"] == 0
-        assert c["newton_iterations"] <= SCHEMES[scheme].iterations * (c["steps"] + 2)
+        assert c["newton_iterations"] <= SCHEMES[scheme].iterations * (c["steps"] + 1)
         eE.append(abs(E[-1] - E_ref))
         eu.append(np.abs(r.problem.block("u") - u_ref).max())
         # the measured rate of a step against the prediction over it (the mean of the
