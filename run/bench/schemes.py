@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -77,7 +78,11 @@ def startup(work: Path) -> dict:
                "--overwrite", "--set", "discretization.degree=2", "--set", "time.t_end=1e-4",
                "--set", "output.vtk=false", "--set", "output.plots=false"]
         t0 = time.perf_counter()
-        subprocess.run(cmd, cwd=root, capture_output=True, check=True)
+        # the environment the process started with (a shell's): Open MPI, initialized here,
+        # adds its singleton's PMIx variables (PMIX_RANK, ...) to the C environment, and a
+        # child that inherits them takes itself for a rank under a launcher (no singleton
+        # defaults, run.process.bootstrap) and connects to this process's PMIx server
+        subprocess.run(cmd, cwd=root, capture_output=True, check=True, env=dict(os.environ))
         wall = time.perf_counter() - t0
         s = json.loads((out / "summary.json").read_text())
         walls.append((wall, wall - s["wall_time_s"]["time_stepping"],
