@@ -180,11 +180,11 @@ class TimeStepper:
         q only, and the scheme restarts from its result (step), so that no estimate of the
         algebraic blocks involves the initial state (TSBDF of order k would estimate its
         first k + 1 steps from histories that contain t = 0; TSBEULER has no estimate for its
-        first step; fixed steps use no estimate). The interpolated initial data carry a grid-scale part in the stiffest modes
-        (decay rates ~ h^-4 for the convected gauges), which the first implicit step damps
-        below the tolerance in u and q; mu, a second-order operator of q, sees it amplified
-        by ~ h^-2, and its estimate stays at that part's size until dt ~ 1/rate, which can
-        be below dt_min."""
+        first step; fixed steps use no estimate). The interpolated initial data carry a
+        grid-scale part in the stiffest modes (decay rates ~ h^-4 for the convected gauges),
+        which the first implicit step damps below the tolerance in u and q; mu, a
+        second-order operator of q, sees it amplified by ~ h^-2, and its estimate stays at
+        that part's size until dt ~ 1/rate, which can be below dt_min."""
         self._start_up = self._start_up and adaptive and ts.getType() == PETSc.TS.Type.BDF
 
     def unused_options(self) -> list[str]:
