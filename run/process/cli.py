@@ -196,11 +196,17 @@ def quiet_print(*a, **k):
         _stdout_ok[0] = False
 
 
-def exit_after(code: int):
+def exit_after(code: int, teardown: bool = False):
     """sys.exit for the entry points: everything is written, so signals that arrive from now
     on are ignored (Python resets the handlers it installed to the defaults while it shuts
     down -- but not ignored ones --, and a late Ctrl-C would then kill the process and
-    replace the exit code); and no 'Exception ignored ... BrokenPipeError' at shutdown."""
+    replace the exit code); and no 'Exception ignored ... BrokenPipeError' at shutdown.
+
+    Unless ``teardown`` (the public API's main, whose caller's code may go on), the process
+    then runs its exit handlers (PETSc's and MPI's finalization, logging, temporary files) and
+    leaves without the interpreter's own teardown, which frees every module and C++ object
+    one by one: ~0.05-0.09 s of a flat run, against 0.6 s in all. Every file of ours is
+    closed by then; a thread still running (none of ours) gets the normal shutdown."""
     import signal as _signal
     for s in signals.HANDLED:
         try:
@@ -215,4 +221,34 @@ def exit_after(code: int):
             os.dup2(devnull, sys.stdout.fileno())
         except OSError:
             pass
-    sys.exit(code)
+    import threading
+    if teardown or threading.active_count() > 1:
+        sys.exit(code)
+    import atexit
+    atexit._run_exitfuncs()
+    _finalize_petsc_and_mpi()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    try:
+        import ctypes
+        ctypes.CDLL(None).fflush(None)       # C stdio (PETSc's -log_view, ...)
+    except (OSError, AttributeError):
+        pass
+    os._exit(int(code or 0))
+
+
+def _finalize_petsc_and_mpi():
+    """What petsc4py's and mpi4py's C-level exit hooks do at the end of the interpreter's
+    teardown: PetscFinalize (which prints -log_view, -options_left, ...), then MPI_Finalize
+    (a rank that exits without it makes mpirun report an error)."""
+    petsc = sys.modules.get("petsc4py.PETSc")
+    if petsc is not None and not petsc.Sys.isFinalized():
+        petsc._pre_finalize()
+        petsc._finalize()
+    mpi = sys.modules.get("mpi4py.MPI")
+    if mpi is not None and sys.modules["mpi4py"].rc.finalize is not False \
+            and mpi.Is_initialized() and not mpi.Is_finalized():
+        mpi.Finalize()
