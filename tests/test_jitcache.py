@@ -32,3 +32,33 @@ def test_compiling_removes_the_stale_entries_first(tmp_path, monkeypatch):
     with jitcache.compiling():
         left = sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith("."))
     assert left == sorted(f"libffcx_forms_complete{s}" for s in (".c", ".c.cached", SO))
+
+
+def test_a_ready_module_is_loaded_without_listing_the_cache(tmp_path, monkeypatch):
+    """A form compiled once is loaded from its library's path on the next compile: FFCx's
+    FileFinder (a listing of the whole cache per module) is not called; a module that is not
+    ready is not taken."""
+    import importlib.machinery
+
+    import ufl
+    from dolfinx.mesh import create_unit_square
+    from mpi4py import MPI
+
+    from run.process import compat
+
+    monkeypatch.setenv("GAUGEFLOW_JIT_CACHE", str(tmp_path))
+    mesh = create_unit_square(MPI.COMM_SELF, 2, 2)
+    x = ufl.SpatialCoordinate(mesh)
+    a = (x[0] * x[1] + 0.123456) * ufl.dx(domain=mesh)
+    compat.compile_form(a)
+    ready = [p.name[:-len(jitcache.READY)] for p in tmp_path.glob("*" + jitcache.READY)]
+    assert ready
+    assert jitcache.load_ready("libffcx_forms_nothere", [], tmp_path) is None
+
+    def listing(*args, **kwargs):
+        raise AssertionError("the cache directory was listed")
+    monkeypatch.setattr(importlib.machinery.FileFinder, "find_spec", listing)
+    form = compat.compile_form(a)
+    assert form is not None
+    assert sorted(p.name[:-len(jitcache.READY)]
+                  for p in tmp_path.glob("*" + jitcache.READY)) == sorted(ready)

@@ -22,6 +22,9 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import importlib.machinery
+import importlib.util
+import inspect
 import os
 from pathlib import Path
 
@@ -65,9 +68,55 @@ def stale_entries(directory: Path) -> list[Path]:
     return [directory / n for n in sorted(names) if n.partition(".")[0] in stale]
 
 
+def load_ready(module_name: str, object_names, cache_dir):
+    """A ready module (``X.c.cached`` next to its library) loaded straight from its file, or
+    None when it is not ready. FFCx finds it with an ``importlib`` FileFinder that lists the
+    whole cache directory for every module (17 ms for each of a run's forms at 11 000 files);
+    its library's name is known, so nothing needs listing."""
+    d = Path(cache_dir)
+    if not (d / (module_name + READY)).exists():
+        return None
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        so = d / (module_name + suffix)
+        if so.exists():
+            break
+    else:
+        return None
+    loader = importlib.machinery.ExtensionFileLoader(module_name, str(so))
+    spec = importlib.util.spec_from_file_location(module_name, so, loader=loader)
+    module = importlib.util.module_from_spec(spec)
+    loader.exec_module(module)
+    return [getattr(module.lib, name) for name in object_names], module
+
+
+def _install_fast_load():
+    """FFCx's ``get_cached_module(module_name, object_names, cache_dir, timeout)`` (0.5 and
+    0.9 alike) first takes a ready module through ``load_ready``; anything else (a miss, a
+    module another rank is still compiling) goes to FFCx as before. Left alone if FFCx's
+    function has another signature."""
+    try:
+        from ffcx.codegeneration import jit
+    except ImportError:  # pragma: no cover
+        return
+    original = getattr(jit, "get_cached_module", None)
+    if original is None or getattr(original, "_gaugeflow", False):
+        return
+    if list(inspect.signature(original).parameters) != ["module_name", "object_names",
+                                                        "cache_dir", "timeout"]:
+        return
+
+    def get_cached_module(module_name, object_names, cache_dir, timeout):
+        ready = load_ready(module_name, object_names, cache_dir)
+        return ready if ready is not None else original(module_name, object_names,
+                                                        cache_dir, timeout)
+    get_cached_module._gaugeflow = True
+    jit.get_cached_module = get_cached_module
+
+
 @contextlib.contextmanager
 def compiling(comm=None):
     """Hold the cache lock (on rank 0 of ``comm``) and clear stale entries first."""
+    _install_fast_load()
     if comm is not None and comm.rank != 0:
         yield
         return
