@@ -29,6 +29,8 @@ state is the density's.
 """
 from __future__ import annotations
 
+import inspect
+import math
 from typing import Iterable
 
 import ufl
@@ -45,6 +47,28 @@ class EnergyTerm:
     flat: bool = True           # defined on flat in-plane scenes (no curvature involved)
     coefficients: tuple = ()    # constructor keywords (numbers), for TERMS and [terms]
     kinds: tuple = ()           # field kinds the term applies to (() : no field, geometric)
+    #: bounds (lo, hi) of coefficients that are not [energy] keys; a coefficient named like
+    #: an [energy] key (K, omega, L, a, c, kappa, H0, sigma) has that key's meaning and bounds
+    #: (run.scene.schema), one without either need only be finite
+    bounds: dict = {}
+    #: the energy.csv columns the term reports (itself; a term that reports parts of itself
+    #: names them: SurfaceElastic)
+    reports: tuple = ()
+
+    @classmethod
+    def columns(cls) -> tuple:
+        return cls.reports or (cls.name,)
+
+    @classmethod
+    def coefficient_defaults(cls) -> dict:
+        """The coefficients the constructor does not need, with their defaults (keyword
+        parameters with a default value); the others are required in [terms.NAME]."""
+        try:
+            params = inspect.signature(cls.__init__).parameters
+        except (TypeError, ValueError):
+            return {}
+        return {k: p.default for k, p in params.items()
+                if k in cls.coefficients and p.default is not inspect.Parameter.empty}
 
     def __init__(self, **values):
         #: the coefficients' values by name (numbers or dolfinx Constants)
@@ -140,6 +164,7 @@ class SurfaceElastic(Elastic):
     name = "elastic"
     formula = "L/2 |grad_S q|^2 = L/2 |nabla q|^2 + L/2 (|II q|^2 + |q II|^2)"
     flat = False
+    reports = ("elastic", "extrinsic")
 
     def density(self, geo, q):
         return 0.5 * self.K * geo.field_kind.surface_gradient_norm2(geo, q)
@@ -341,10 +366,68 @@ class Energy:
         return [t.describe() for t in self.terms]
 
 
+class TermDefinitionError(ValueError):
+    """An energy term class that cannot be registered (what is wrong with its definition)."""
+
+
+def check_definition(cls) -> None:
+    """What TERMS needs of a term class, or a TermDefinitionError saying what is missing:
+    an EnergyTerm subclass with a ``name`` (a new identifier), ``coefficients`` (a tuple of
+    identifiers, its constructor's keywords), ``kinds`` (field kinds of forms.fields),
+    ``bounds`` for coefficients only, as (lo, hi) with lo < hi, and a ``density``."""
+    from forms.fields import KINDS
+    what = f"energy term {getattr(cls, '__name__', cls)!r}"
+    if not (isinstance(cls, type) and issubclass(cls, EnergyTerm)):
+        raise TermDefinitionError(f"{what} is not a subclass of EnergyTerm")
+    name = cls.name
+    if not isinstance(name, str) or not name.isidentifier() or name == EnergyTerm.name:
+        raise TermDefinitionError(f"{what} needs a name (an identifier: the [terms.NAME] "
+                                  "table and the E_<name> column of energy.csv)")
+    if name in TERMS:
+        raise TermDefinitionError(f"{what}: an energy term named {name!r} is already "
+                                  f"registered ({TERMS[name].__name__}); choose another name")
+    c = cls.coefficients
+    if not isinstance(c, tuple) or not all(isinstance(k, str) and k.isidentifier() for k in c) \
+            or len(set(c)) != len(c):
+        raise TermDefinitionError(f"{what}: coefficients must be a tuple of distinct names "
+                                  f"(its constructor's keyword arguments), not {c!r}")
+    try:
+        params = inspect.signature(cls.__init__).parameters
+    except (TypeError, ValueError):
+        params = {}
+    open_kw = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    missing = [k for k in c if k not in params and not open_kw]
+    if missing:
+        raise TermDefinitionError(f"{what}: its constructor takes no keyword {missing[0]!r} "
+                                  f"(coefficients: {', '.join(c)})")
+    if not isinstance(cls.kinds, tuple) or any(k not in KINDS for k in cls.kinds):
+        raise TermDefinitionError(f"{what}: kinds must be a tuple of field kinds "
+                                  f"({', '.join(KINDS)}; () for a geometric term), not "
+                                  f"{cls.kinds!r}")
+    b = cls.bounds
+    if not isinstance(b, dict):
+        raise TermDefinitionError(f"{what}: bounds must be a dict {{coefficient: (lo, hi)}}")
+    for k, v in b.items():
+        if k not in c:
+            raise TermDefinitionError(f"{what}: bounds name {k!r}, which is not one of its "
+                                      f"coefficients ({', '.join(c)})")
+        ok = isinstance(v, tuple) and len(v) == 2 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+            for x in v) and v[0] < v[1]
+        if not ok:
+            raise TermDefinitionError(f"{what}: bounds[{k!r}] must be (lo, hi) with finite "
+                                      f"lo < hi, not {v!r}")
+    if cls.density is EnergyTerm.density:
+        raise TermDefinitionError(f"{what} has no density(geo, q)")
+
+
 def register_term(cls):
-    """Add an energy term class to TERMS (usable as a decorator). The class needs ``name``,
-    ``coefficients`` (the constructor's keyword arguments, all numbers) and ``kinds`` (the
-    field kinds it applies to; () for purely geometric terms)."""
+    """Add an energy term class to TERMS (usable as a decorator) after check_definition. The
+    class needs ``name``, ``coefficients`` (the constructor's keyword arguments, all numbers;
+    those with a default value may be left out of [terms.NAME]), ``kinds`` (the field kinds
+    it applies to; () for purely geometric terms) and, for coefficients that are not [energy]
+    keys, ``bounds``."""
+    check_definition(cls)
     return TERMS.register(cls)
 
 

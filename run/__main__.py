@@ -16,8 +16,12 @@ from run.process import cli
 OUR_OPTIONS = {"--set", "--out"}
 
 
-def parser():
-    ap = cli.ArgumentParser(prog="python3 -m run", description=__doc__.split("\n\n")[1],
+def parser(prog: str = "python3 -m run", description: str | None = None):
+    """The command line; an extension script (run.api.main) gives its own ``prog`` and
+    ``description`` (its docstring), followed by what every run shares."""
+    shared = __doc__.split("\n\n")[1]
+    description = shared if description is None else description.strip() + "\n\n" + shared
+    ap = cli.ArgumentParser(prog=prog, description=description,
                             formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
     ap.add_argument("scene", help="scene file (TOML), e.g. run/scenes/flat_twist_1d.toml")
     ap.add_argument("--set", dest="overrides", action="append", default=[],
@@ -42,9 +46,9 @@ def start_petsc(prog: str, petsc_args: list[str]):
         raise InputError(f"unknown option {bad[0]}")
 
 
-def _main(ctx, argv):
+def _main(ctx, argv, prog=None, description=None):
     ours, petsc = split_petsc_args(argv, OUR_OPTIONS)
-    args = parser().parse_args(ours)
+    args = (parser() if prog is None else parser(prog, description)).parse_args(ours)
     from run import scene as scene_mod
     sc = scene_mod.load(args.scene, args.overrides)     # all checks before PETSc starts
     out = Path(args.out) if args.out else Path("results") / Path(args.scene).stem
@@ -63,10 +67,11 @@ def _main(ctx, argv):
     return 0
 
 
-def main(argv=None):
+def main(argv=None, prog: str | None = None, description: str | None = None):
+    """``prog``, ``description``: an extension script's name and docstring for --help."""
     script = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
-    return cli.guarded(lambda ctx: _main(ctx, argv), script=script)
+    return cli.guarded(lambda ctx: _main(ctx, argv, prog, description), script=script)
 
 
 if __name__ == "__main__":

@@ -45,6 +45,10 @@ class LdGCurvatureCoupling(api.EnergyTerm):
     kinds = ("qtensor",)
     needs = ("field", "normal_field")
     flat = False
+    # L is energy.L's elastic constant (its bounds); beta, the normal-normal eigenvalue of the
+    # 3D Q-tensor, is of the order of the scalar order S (-S/3 for a uniaxial in-plane
+    # director): |beta| > 10 would make the coupling outweigh the elastic energy 100-fold
+    bounds = {"beta": (-10.0, 10.0)}
 
     def __init__(self, L, beta):
         super().__init__(L=L, beta=beta)
@@ -58,4 +62,4 @@ class LdGCurvatureCoupling(api.EnergyTerm):
 
 
 if __name__ == "__main__":
-    api.main(prog=__file__)
+    api.main(prog=__file__)       # --help shows this file's docstring

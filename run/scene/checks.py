@@ -22,7 +22,7 @@ from run.process.errors import InputError
 from run.scene.expressions import Expression
 from run.scene.scene import Scene
 from run.scene.schema import (CURVED_ONLY, FLAT_ONLY, INT64, MAX_PETSC_ENTRIES, MAX_STRING, NUM,
-                              SCHEMA, type_name)
+                              SCHEMA, Key, type_name)
 from run.scene.tomltext import abbreviate, show
 from run.surfaces import SURFACES
 
@@ -57,10 +57,15 @@ def _too_big(v, depth=0) -> str | None:
 
 
 def _check_value(sec, k, v):
-    key = SCHEMA[sec][k]
+    return check_key(f"{sec}.{k}", SCHEMA[sec][k], v)
+
+
+def check_key(label: str, key, v):
+    """A value against a schema Key (its type, then its check): the value as the schema keeps
+    it (numbers as floats), or an InputError naming ``label`` and what is allowed."""
     msg = _too_big(v)
     if msg:
-        raise InputError(f"{sec}.{k} = {show(v)} {msg}")
+        raise InputError(f"{label} = {show(v)} {msg}")
     if key.type is NUM:
         ok = isinstance(v, NUM) and not isinstance(v, bool)
         if ok:
@@ -68,11 +73,11 @@ def _check_value(sec, k, v):
     else:
         ok = isinstance(v, key.type) and not (key.type is int and isinstance(v, bool))
     if not ok:
-        raise InputError(f"{sec}.{k} = {show(v)}: must be {type_name(key.type)} ({key.help})")
+        raise InputError(f"{label} = {show(v)}: must be {type_name(key.type)} ({key.help})")
     if key.check:
         msg = key.check(v)
         if msg:
-            raise InputError(f"{sec}.{k} = {show(v)}: {msg}")
+            raise InputError(f"{label} = {show(v)}: {msg}")
     return v
 
 
@@ -199,7 +204,7 @@ def _geometric_flow_checks(s: dict, changed: set):
     for k in ("initial", "noise", "seed"):
         if ("field", k) in changed:
             raise InputError(f"field.{k} needs a field; field.kind = \"none\"")
-    if e["kappa"] == 0 and e["sigma"] == 0:
+    if e["kappa"] == 0 and e["sigma"] == 0 and not s.get("terms"):
         raise InputError("field.kind = \"none\" with energy.kappa = 0 and energy.sigma = 0: "
                          "there is no energy to minimize")
 
@@ -309,7 +314,8 @@ def _field_checks(s: dict, given: set, changed: set, m: int):
 
 def _terms_table(table: dict) -> dict:
     """[terms.NAME] tables: energy terms registered in forms.energies.TERMS (built-in or by
-    an extension script) with their coefficients, e.g. [terms.NAME] coefficient = 0.2."""
+    an extension script) with their coefficients, e.g. [terms.NAME] coefficient = 0.2, each
+    checked by term_coefficients."""
     out = {}
     for name, coeffs in table.items():
         if name not in TERMS:
@@ -320,19 +326,50 @@ def _terms_table(table: dict) -> dict:
         if not isinstance(coeffs, dict):
             raise InputError(f"terms.{name} = {show(coeffs)} must be a table of the term's "
                              f"coefficients ({', '.join(cls.coefficients)})")
-        for k, v in coeffs.items():
-            if k not in cls.coefficients:
-                raise InputError(f"unknown coefficient 'terms.{name}.{abbreviate(str(k), 40)}' "
-                                 f"(the term {name} has: {', '.join(cls.coefficients)})")
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or _too_big(v) or \
-                    not math.isfinite(v):
-                raise InputError(f"terms.{name}.{k} = {show(v)}: must be a finite number")
-        out[name] = {k: float(v) for k, v in coeffs.items()}
+        out[name] = term_coefficients(name, coeffs)
     return out
 
 
+def coefficient_key(cls, k: str) -> Key:
+    """The schema Key a coefficient of a term class is checked with: its own ``bounds``, else
+    the [energy] key of the same name (the same meaning, the same bounds: a negative bending
+    rigidity is refused in [terms.helfrich] exactly as in [energy]), else any finite number."""
+    if k in cls.bounds:
+        lo, hi = cls.bounds[k]
+        return Key(NUM, None, f"a coefficient of {cls.name}",
+                   lambda v: None if lo <= v <= hi else f"must be in [{lo:g}, {hi:g}]")
+    if k in SCHEMA["energy"]:
+        key = SCHEMA["energy"][k]
+        return Key(NUM, key.default, f"as energy.{k}: {key.help}", key.check)
+    return Key(NUM, None, f"a coefficient of {cls.name}",
+               lambda v: None if math.isfinite(v) else "must be a finite number")
+
+
+def term_coefficients(name: str, coeffs: dict) -> dict:
+    """The checked coefficients of the registered term ``name`` (floats): no unknown one, every
+    required one (the constructor's parameters without a default) present, each within the
+    bounds of coefficient_key."""
+    cls = TERMS[name]
+    for k in coeffs:
+        if k not in cls.coefficients:
+            raise InputError(f"unknown coefficient 'terms.{name}.{abbreviate(str(k), 40)}'"
+                             f"{_suggest(str(k), cls.coefficients)} (the term {name} has: "
+                             f"{', '.join(cls.coefficients)})")
+    optional = cls.coefficient_defaults()
+    missing = [k for k in cls.coefficients if k not in coeffs and k not in optional]
+    if missing:
+        raise InputError(f"[terms.{name}] needs the coefficient{'s' if len(missing) > 1 else ''} "
+                         f"{', '.join(missing)} ({cls.formula or name}; set e.g. "
+                         f"--set terms.{name}.{missing[0]}=VALUE)")
+    return {k: float(check_key(f"terms.{name}.{k}", coefficient_key(cls, k), v))
+            for k, v in coeffs.items()}
+
+
 def _terms_checks(s: dict, flat: bool):
+    """Each [terms.NAME] against the field kind, the surface, the motion and the terms the
+    scene's [energy] already adds (a term given twice)."""
     kind = s["field"]["kind"]
+    own = _own_columns(s, flat)
     for name in s.get("terms", {}):
         cls = TERMS[name]
         if cls.kinds and kind not in cls.kinds:
@@ -342,6 +379,34 @@ def _terms_checks(s: dict, flat: bool):
         if flat and not cls.flat:
             raise InputError(f"[terms.{name}] needs a curved surface (it involves the "
                              "curvature); the flat rectangle has none")
+        if not cls.kinds and s["flow"]["motion"] == "none":
+            raise InputError(f"[terms.{name}] is an energy of the surface alone and has no "
+                             "effect on a fixed surface (flow.motion = \"none\")")
+        twice = [c for c in cls.columns() if c in own]
+        if twice:
+            src, keys = own[twice[0]]
+            keys = [k for k in keys if k in SCHEMA["energy"]]
+            instead = (f"set {', '.join('energy.' + k for k in keys)} instead" if keys
+                       else "remove [terms." + name + "]")
+            raise InputError(f"[terms.{name}] is given twice: the scene's energy already has "
+                             f"the term {twice[0]!r} ({src}); {instead}")
+
+
+def _own_columns(s: dict, flat: bool) -> dict:
+    """The energy.csv columns of the terms [energy] adds (the field kind's own terms,
+    Helfrich for kappa > 0, surface tension for sigma > 0): column -> (where it comes from,
+    the coefficients of its term)."""
+    from forms.energies import Helfrich, SurfaceTension
+    e, kind = s["energy"], KINDS.get(s["field"]["kind"])
+    terms = [] if kind is None else kind.energy_terms(lambda k: float(e[k]), flat)
+    src = {t.name: f"field.kind = {show(s['field']['kind'])}" for t in terms}
+    if e["kappa"] > 0:
+        terms.append(Helfrich(e["kappa"], e["H0"]))
+        src["helfrich"] = f"energy.kappa = {e['kappa']:g} > 0"
+    if e["sigma"] > 0:
+        terms.append(SurfaceTension(e["sigma"]))
+        src["surface_tension"] = f"energy.sigma = {e['sigma']:g} > 0"
+    return {c: (src[t.name], type(t).coefficients) for t in terms for c in type(t).columns()}
 
 
 def _mesh_file(s: dict, base: Path | None):
