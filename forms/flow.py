@@ -96,6 +96,15 @@ class FlowModel:
         return self.kind is not None
 
     @property
+    def tangential_mobility(self) -> float:
+        """The factor of the tangential velocity in the metric (``metric``): a tangential
+        force f gives V_t = -lambda f / (1 + beta) with the penalty of flow.motion = "normal",
+        -lambda f with "full", nothing on a fixed surface. The principal symbol of a pair
+        (run.driver.stability) scales with it."""
+        return {"full": 1.0, "normal": 1.0 / (1.0 + self.normal_penalty),
+                "none": 0.0}[self.motion]
+
+    @property
     def material(self) -> bool:
         """Mesh nodes are material points (V_m = udot)."""
         return self.observer.material
@@ -452,3 +461,12 @@ def wave_data(flow: FlowForms):
     symbol (run.driver.stability, flat scenes)."""
     kind, m = flow.model.kind, flow.model.m
     return kind.value(flow.parts["q"], m), flow.geo.g_inv * flow.geo.X_xi.T
+
+
+def tangent_data(flow: FlowForms):
+    r"""(X_xi, n) at the state of a closed surface: the current tangent vectors (3 x 2) and
+    the normal of the fields' tangent space (n_h, else the cell's), from which
+    run.driver.stability builds a local orthonormal tangent frame for the principal symbol."""
+    geo = flow.geo
+    n = geo.n_field if geo.normal_field is not None else geo.n
+    return geo.X_xi, n

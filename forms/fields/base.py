@@ -188,6 +188,11 @@ class FieldKind:
     #: m = 2; None: the kind has a single gauge, there is no pair to check
     symbol_basis: np.ndarray | None = None
 
+    def in_frame(self, q, F) -> np.ndarray:
+        """The components of tangential fields q (P, 3) or (P, 3, 3) in orthonormal tangent
+        frames F (P, 3, 2): F^T q (vectors), F^T q F (2-tensors), the flat symbol's input."""
+        raise NotImplementedError
+
     def transport_columns(self, transport, G, q) -> np.ndarray:
         """T[G] q for many points (P, ...) as (P, k) numbers: Psi[G] q (vectors), Psi_1 q +
         q Psi_2^T (2-tensors); zeros for the zero transport."""

@@ -143,6 +143,9 @@ class Tensor(FieldKind):
     def to_cartesian(self, block, m):
         return np.asarray(block).reshape(-1, m, m)
 
+    def in_frame(self, q, F):
+        return np.einsum("pia,pij,pjb->pab", F, q, F)
+
     def transport_columns(self, transport, G, q):
         t = transport.apply(G, np.asarray(q).view(Batched))
         if t is None:

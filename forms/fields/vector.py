@@ -95,6 +95,9 @@ class Vector(FieldKind):
     def to_cartesian(self, block, m):
         return np.asarray(block).reshape(-1, m)
 
+    def in_frame(self, q, F):
+        return np.einsum("pia,pi->pa", F, q)
+
     def transport_columns(self, transport, G, q):
         M = transport.operator(G)
         if M is None:

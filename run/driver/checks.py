@@ -196,7 +196,8 @@ class MeshQuality(StateCheck):
 
 class WellPosed(StateCheck):
     """An inconsistent pair whose principal symbol is ill-posed at the state
-    (run.driver.stability), checked from the initial state on."""
+    (run.driver.stability: on the flat rectangle and, in the tangent plane, on closed
+    surfaces), checked from the initial state on."""
 
     at_start = True
 
@@ -210,30 +211,62 @@ class WellPosed(StateCheck):
         w, where = self.symbol.worst()
         if w >= -1e-8:
             return None
-        f = self.flow
+        f, mob = self.flow, self.symbol.mobility
+        coords = "(x, y, z)" if len(where) == 3 else "(y1, y2)"
+        at = ", ".join(f"{x:.3g}" for x in where)
+        slow = "" if mob == 1.0 else (
+            f" (times {mob:.3g}, the tangential mobility of flow.motion = \"{f.motion}\": "
+            "slower, not bounded)")
         return RunStopped(
             "ill-posed",
             f"flow.gauge = {f.gauge} with flow.time_derivative = {f.time_derivative} "
             f"is ill-posed at t={step.t_new:.6g}: the linearized flow grows short waves like "
-            f"exp(lambda K k^4 c t) with c = {-w:.3g} |q|^2 > 0 near (y1, y2) = "
-            f"({where[0]:.3g}, {where[1]:.3g}) ({self.reason}, run/driver/stability.py), so "
+            f"exp(lambda K k^4 c t) with c = {-w:.3g} |q|^2 > 0{slow} near {coords} = "
+            f"({at}) ({self.reason}, run/driver/stability.py), so "
             "the finer the mesh the sooner it blows up and no result could be trusted; use a "
             "consistent pair, or set flow.check_well_posed = false to watch the blow-up",
             step.t_new)
 
 
+class NotJudged(StateCheck):
+    """An inconsistent pair whose principal symbol cannot be evaluated here: stop at t = 0
+    and say so (never run it unchecked without a word)."""
+
+    at_start = True
+
+    def __init__(self, flow, why: str):
+        self.flow, self.why = flow, why
+
+    def check(self, step):
+        f = self.flow
+        return RunStopped(
+            "not-judged",
+            f"the well-posedness of flow.gauge = {f.gauge} with flow.time_derivative = "
+            f"{f.time_derivative} (an inconsistent pair) cannot be judged here: {self.why}; "
+            "use a consistent pair, or set flow.check_well_posed = false to run it unchecked",
+            step.t_new)
+
+
+def well_posedness_check(problem, flow) -> StateCheck:
+    """WellPosed, or NotJudged where the symbol cannot be evaluated."""
+    try:
+        return WellPosed(problem, flow)
+    except NotImplementedError as err:
+        return NotJudged(flow, str(err))
+
+
 def state_checks(scene, problem, diagnosis: Diagnosis, eps: float) -> list[StateCheck]:
-    """The state checks a scene calls for (the symbol only for inconsistent pairs)."""
+    """The state checks a scene calls for (the symbol only for inconsistent pairs on a
+    moving surface: on a fixed one no velocity carries the pair)."""
     checks = [StepSize(scene.time.dt_min, eps, diagnosis),
               StateIsSound(scene.output.tangle_tol, problem.has("q"), diagnosis),
               MaxSteps(scene.limits.max_steps)]
     moving = problem.has("u")
     if problem.geo.codim == 1 and moving and scene.output.min_angle > 0:
         checks.append(MeshQuality(problem, scene.output.min_angle))
-    # the principal-symbol check is derived for the flat in-plane flow (run.driver.stability)
     if scene.flow.check_well_posed and not scene.consistent and problem.has("q") and \
-            problem.geo.codim == 0 and moving:
-        checks.append(WellPosed(problem, scene.flow))
+            scene.moving:
+        checks.append(well_posedness_check(problem, scene.flow))
     return checks
 
 

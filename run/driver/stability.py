@@ -20,6 +20,14 @@ orthonormal basis of all 2-tensors, or of the symmetric trace-free ones for Q-te
 Galerkin projection of forms.fields). ``tensor_symbol`` evaluates it; the ill-posed pairs
 of both tensor kinds are listed by tests/test_tensor.py and docs/tensor.md.
 
+**Closed surfaces.** The same symbol in the tangent plane at each quadrature point, in a
+local orthonormal tangent frame (``SymbolCheck``): at short wavelengths the surface is its
+tangent plane, a normal velocity enters G[X, W] without a power of k, and the tangential
+velocity carries the metric's factor (1/(1 + beta) for flow.motion = "normal"), which scales
+the growth rate and not its sign. So the pairs that are ill-posed on the flat rectangle are
+ill-posed on every closed surface, with the same eigenvalue -(q.n)^2 (vectors) or -|q|^2
+(upper-upper against lower-lower Q-tensors).
+
 **Spectrum.** ``spectral_abscissa`` computes the largest growth rate of the linearized
 semi-discrete flow at the current state (a dense generalized eigenproblem, for small
 problems); its growth under mesh refinement distinguishes ill-posedness (rates ~ h^-2 or
@@ -32,7 +40,7 @@ import numpy as np
 from dolfinx import fem
 
 from forms.fields import KINDS, Batched
-from forms.flow import wave_data
+from forms.flow import tangent_data, wave_data
 from gauges import consistent
 from forms.system import linearization, state_rate_form
 from run.process import compat
@@ -82,14 +90,35 @@ def _min_real_eig(C):
     return re
 
 
+def tangent_frames(X_xi, n):
+    """Orthonormal frames (P, 3, 2) of the planes normal to n (P, 3): t1 along the first
+    tangent vector X_xi[:, :, 0] projected onto the plane, t2 = n^ x t1."""
+    n = n / np.linalg.norm(n, axis=1)[:, None]
+    t1 = X_xi[:, :, 0] - np.einsum("pi,pi->p", X_xi[:, :, 0], n)[:, None] * n
+    t1 = t1 / np.linalg.norm(t1, axis=1)[:, None]
+    return np.stack([t1, np.cross(n, t1)], axis=2)
+
+
 class SymbolCheck:
-    """Pointwise Hadamard check of a pair at the quadrature points of the mesh."""
+    r"""Pointwise Hadamard check of a pair at the quadrature points of the mesh.
+
+    Flat in-plane scenes: C(n) with q and the wave directions n in the plane (the rows of
+    X_xi^{-1} for a reduced scene). Closed surfaces: the same symbol in the tangent plane at
+    each quadrature point, in a local orthonormal frame F = (t1, t2) of the fields' tangent
+    space (normal n_h): q_loc = F^T q (F), n = cos(a) t1 + sin(a) t2. A plane wave of short
+    wavelength sees the surface as its tangent plane: G[X, W] = P grad_S W P ~ i k P W^ n^T
+    keeps only the tangential part of W^ (a normal velocity w n gives -w II, no power of
+    k), so the k^4 term of the flat symbol is the whole principal part, times the metric's
+    tangential mobility (forms.flow.FlowModel.tangential_mobility: 1/(1 + beta) for
+    flow.motion = "normal", which slows the growth but keeps its sign)."""
 
     def __init__(self, problem):
         self.p = problem
         geo = problem.geo
-        if geo.codim != 0 or problem.m != 2:
-            raise NotImplementedError("the symbol check is written for flat in-plane scenes")
+        self.closed = geo.codim == 1 and problem.m == 3
+        if not self.closed and (geo.codim != 0 or problem.m != 2):
+            raise NotImplementedError(f"a surface of dimension {geo.dim} in R^{problem.m} "
+                                      "has no principal symbol here")
         pts = compat.quadrature_points(problem.mesh, 2)
         self.kind = problem.kind
         if self.kind.symbol_basis is None:
@@ -97,33 +126,58 @@ class SymbolCheck:
                                       "check")
         q, grads = wave_data(problem.flow)
         self._eq = compat.expression(q, pts)
-        # rows of X_xi^{-1}: current gradients of the parameters; the resolved ones are the
-        # admissible wave directions of a reduced (symmetric) scene
-        self._en = compat.expression(grads, pts)
-        self.reduced = len(problem.surface.chart.fixed) > 0
-        self.n_fixed = len(problem.surface.chart.fixed)
+        if self.closed:
+            X_xi, n = tangent_data(problem.flow)
+            self._ex, self._enormal = compat.expression(X_xi, pts), compat.expression(n, pts)
+            self.reduced, self.n_fixed = False, 0
+        else:
+            # rows of X_xi^{-1}: current gradients of the parameters; the resolved ones are
+            # the admissible wave directions of a reduced (symmetric) scene
+            self._en = compat.expression(grads, pts)
+            self.reduced = len(problem.surface.chart.fixed) > 0
+            self.n_fixed = len(problem.surface.chart.fixed)
         self._cells = problem.blocks.cells
         self.consistent = consistent(problem.gauge, problem.time_derivative)
+        #: the factor of the symbol from the metric of the velocity (1 for flow.motion = full)
+        self.mobility = problem.flow.model.tangential_mobility
+
+    def _field_and_directions(self):
+        """q in the symbol's plane (P, 2) or (P, 2, 2) and the unit wave directions there."""
+        mesh, cells = self.p.mesh, self._cells
+        m = 3 if self.closed else 2
+        q = np.asarray(compat.eval_expression(self._eq, mesh, cells)).reshape(
+            (-1,) + self.kind.shape(m))
+        ang = np.pi * np.arange(N_DIRECTIONS) / N_DIRECTIONS
+        circle = [np.tile([np.cos(a), np.sin(a)], (q.shape[0], 1)) for a in ang]
+        if self.closed:
+            X = np.asarray(compat.eval_expression(self._ex, mesh, cells)).reshape(-1, 3, 2)
+            n = np.asarray(compat.eval_expression(self._enormal, mesh, cells)).reshape(-1, 3)
+            # the tangential part in the frame, Galerkin-projected onto the kind's field
+            # space like the flow's own field (Q-tensors: P_h is a projector only up to
+            # O(h^2), so F^T q F has a small trace, which is not part of the field)
+            q = self.kind.in_frame(q, tangent_frames(X, n))
+            E = self.kind.symbol_basis
+            flat = q.reshape(len(q), -1) @ E @ E.T
+            return flat.reshape(q.shape), circle
+        if self.reduced:
+            N = np.asarray(compat.eval_expression(self._en, mesh, cells)).reshape(-1, 2, 2)
+            return q, [N[:, self.n_fixed, :]]
+        return q, circle
 
     def worst(self):
-        """(min over points and directions of min Re eig C(n) / |q|^2, (y1, y2) there).
+        """(min over points and directions of min Re eig C(n) / |q|^2, the reference point
+        there: (y1, y2) flat, (x, y, z) on a closed surface).
 
-        Negative means ill-posed at this state; 0 for consistent pairs."""
+        Negative means ill-posed at this state; 0 for consistent pairs. Without the factor
+        ``mobility`` (which does not change the sign)."""
         p = self.p
+        nan = (np.nan,) * (3 if self.closed else 2)
         if self.consistent:
-            return 0.0, (np.nan, np.nan)
-        mesh, cells = p.mesh, self._cells
-        q = np.asarray(compat.eval_expression(self._eq, mesh, cells)).reshape(
-            (-1,) + self.kind.shape(2))
-        N = np.asarray(compat.eval_expression(self._en, mesh, cells)).reshape(-1, 2, 2)
-        npts = q.shape[0] // max(len(cells), 1)
+            return 0.0, nan
+        q, dirs = self._field_and_directions()
+        npts = q.shape[0] // max(len(self._cells), 1)
         q2 = np.sum(q.reshape(len(q), -1) ** 2, axis=1)
         keep = q2 > 1e-12
-        if self.reduced:
-            dirs = [N[:, self.n_fixed, :]]
-        else:
-            ang = np.pi * np.arange(N_DIRECTIONS) / N_DIRECTIONS
-            dirs = [np.tile([np.cos(a), np.sin(a)], (q.shape[0], 1)) for a in ang]
         worst = np.full(q.shape[0], np.inf)
         for n in dirs:
             n = n / np.linalg.norm(n, axis=1)[:, None]
@@ -134,7 +188,7 @@ class SymbolCheck:
             k = int(np.argmin(worst))
             local = (float(worst[k]), tuple(p.surface.Y0[k // npts]))
         else:
-            local = (np.inf, (np.nan, np.nan))
+            local = (np.inf, nan)
         allv = p.comm.allgather(local)
         w, where = min(allv, key=lambda a: a[0])
         return (0.0 if not np.isfinite(w) else w), where
