@@ -20,8 +20,8 @@ from run.output.formats import md_table, read_energy_csv
 
 from .common import machine, run, scene
 
-STOP_KINDS = {"tangled", "ill-posed", "unstable", "dt-underflow", "diverged", "nan",
-              "degenerate-mesh"}
+STOP_KINDS = {"tangled", "ill-posed", "not-judged", "unstable", "dt-underflow", "diverged",
+              "nan", "degenerate-mesh"}
 HALF_TURN = ["cos(pi/2*sin(pi*y)**2)", "sin(pi/2*sin(pi*y)**2)"]
 
 # name, what it tests, what "stable" means, overrides (applied to the 1D flat twist)

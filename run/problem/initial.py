@@ -55,6 +55,27 @@ def _check_block(problem, block, name, given, mismatch, scene):
                          "across the identified sides)")
 
 
+#: a tangential part below this fraction of the given field is the projection's round-off
+ROUND_OFF = 1e-12
+
+
+def _tangential_part(name, given, qn: float, size: float):
+    """A field on a closed surface whose tangential part is zero, or round-off of its size
+    (a normal field, e.g. (x, y, z) on the sphere: 6e-16 at refinement 1), is refused. q = 0
+    is a critical point of every field energy that is even in q (all built-in ones: dE/dq = 0
+    there), so such a run would evolve its round-off only: amplified by the instability of
+    q = 0 for a double well or a < 0, which depends on the ranks and the BLAS and is not a
+    result; and with a stable q = 0 (a > 0) nothing of the field would happen at all."""
+    if qn > ROUND_OFF * size and qn > 0.0:
+        return
+    what = "is zero on this surface" if size == 0.0 else (
+        f"has no tangential part on this surface (it is normal everywhere: its tangential "
+        f"part, {qn:.2g}, is round-off of its size {size:.3g})")
+    raise InputError(f"{name} = {show(given)} {what}; q = 0 is a critical point of the "
+                     "energy and the run would evolve round-off only: give a field with a "
+                     "tangential part, or field.noise > 0 for a seeded perturbation")
+
+
 def _with_noise(fn, fld, n: int, director: bool, width: int):
     """fn plus field.noise on the Cartesian components (the director's, not on S)."""
     if fld.noise <= 0:
@@ -91,14 +112,21 @@ def set_initial_state(problem, scene):
             given, name = list(fld.initial), "field.initial"
             exprs = list(fld.initial)
         fn = _with_noise(_expr_fn(exprs, scene), fld, len(exprs), director, scene.m)
+        seen = [0.0]     # the largest Cartesian value given (before the projection)
+
+        def measured(pts):
+            v = fn(pts)
+            with np.errstate(all="ignore"):
+                seen[0] = max(seen[0], float(np.nanmax(np.abs(v), initial=0.0)))
+            return v
         with np.errstate(all="ignore"):
-            mismatch = problem.set_field_from_points(fn, len(exprs), director=director)
+            mismatch = problem.set_field_from_points(measured, len(exprs), director=director)
         _check_block(problem, "q", name, given, mismatch, scene)
         qc = problem.field_cartesian("q")
         qn = problem.comm.allreduce(float(np.max(np.abs(qc), initial=0.0)), op=MPI.MAX)
-        if qn == 0.0 and scene.closed:
-            raise InputError(f"{name} = {show(given)} has no tangential part on "
-                             "this surface (it is zero or normal everywhere)")
+        size = problem.comm.allreduce(seen[0], op=MPI.MAX)
+        if scene.closed:
+            _tangential_part(name, given, qn, size)
     omin, where = problem.orientation_min()
     if omin <= 0:
         at = ", ".join(f"{w:.3g}" for w in where)

@@ -229,11 +229,7 @@ def _motion_checks(s: dict, flat: bool, changed: set):
                 raise InputError(f"constraints.{k} on a fixed surface (flow.motion = \"none\")")
     if e["H0"] != 0 and e["kappa"] == 0:
         raise InputError(f"energy.H0 = {e['H0']:g} needs a bending rigidity energy.kappa > 0")
-    if s["solver"]["preconditioner"] == "geometry-frozen" and (
-            s["solver"]["jacobian"] == "assembled" or (flat and s["solver"]["jacobian"] == "auto")):
-        raise InputError("solver.preconditioner = \"geometry-frozen\" is a preconditioner for "
-                         "the matrix-free operator only; set solver.jacobian = \"matrix-free\" "
-                         "(or use solver.preconditioner = \"exact\")")
+    _frozen_preconditioner(s, flat)
     if f["observer"] != "material":
         if f["motion"] == "none":
             raise InputError(f"flow.observer = \"{f['observer']}\" on a fixed surface "
@@ -258,6 +254,35 @@ def _motion_checks(s: dict, flat: bool, changed: set):
     if ("constraints", "stiffness") in changed and not (c["area"] or c["volume"]):
         raise InputError("constraints.stiffness is set but neither constraints.area nor "
                          "constraints.volume is on")
+
+
+def _frozen_preconditioner(s: dict, flat: bool):
+    """solver.preconditioner = "geometry-frozen" freezes the field energy's dependence on a
+    moving closed surface in the Jacobian of the matrix-free operator (forms.flow.
+    preconditioner_rows). The flat rectangle's Jacobian is always assembled whole (forms.system:
+    nothing is frozen there), so asking for it would only replace the Newton operator by
+    finite differences, which failed at the short steps that land on snapshot times (flat 1D
+    twist: no step below 1.7e-15 converged at t = 0.016); a fixed surface or a geometric flow
+    has nothing to freeze. Each refusal names what works."""
+    sol = s["solver"]
+    if sol["preconditioner"] != "geometry-frozen":
+        return
+    if flat:
+        raise InputError("solver.preconditioner = \"geometry-frozen\" is for moving closed "
+                         "surfaces; the flat rectangle's Jacobian is assembled whole (nothing "
+                         "of it is frozen) and cheap: use solver.preconditioner = \"exact\" "
+                         "(the default)")
+    if s["flow"]["motion"] == "none" or s["field"]["kind"] not in KINDS:
+        what = ("on a fixed surface (flow.motion = \"none\")" if s["flow"]["motion"] == "none"
+                else "without a field (field.kind = \"none\")")
+        raise InputError(f"solver.preconditioner = \"geometry-frozen\" has nothing to freeze "
+                         f"{what}: it freezes a field energy's dependence on a moving surface; "
+                         "use solver.preconditioner = \"exact\" (the default)")
+    if sol["jacobian"] == "assembled":
+        raise InputError("solver.preconditioner = \"geometry-frozen\" is a preconditioner for "
+                         "the matrix-free operator only; set solver.jacobian = \"matrix-free\" "
+                         "(the default on closed surfaces, \"auto\") or use "
+                         "solver.preconditioner = \"exact\"")
 
 
 def _field_checks(s: dict, given: set, changed: set, m: int):
