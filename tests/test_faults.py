@@ -97,7 +97,9 @@ def run(tmp_path, args, module="run", out="out", nproc=1, extra_env=None, timeou
     cwd.mkdir(parents=True, exist_ok=True)
     if before:
         before(cwd)
-    cmd = [PY, "-m", module] + list(args) + (["--out", out] if out else [])
+    # a module (python3 -m run) or a script (an extension: python3 run/extensions/x.py)
+    entry = [module] if module.endswith(".py") else ["-m", module]
+    cmd = [PY] + entry + list(args) + (["--out", out] if out else [])
     if nproc > 1:
         cmd = mpirun() + cmd
     p = subprocess.run(cmd, cwd=cwd, env=env(**(extra_env or {})), capture_output=True,
@@ -675,3 +677,107 @@ def test_batch_member_name_under_mpirun(tmp_path):
             before=lambda cwd: sweep(cwd, '[[member]]\nname = "../../x"\n'))
     check(r, 2, ("member name",), out="a/bo", mpi=True, allow_outside=("s.toml",))
     assert not (r.cwd / "a").exists()
+
+
+# --- issue 21: [terms] and extension coefficients, well-posedness on closed surfaces, small items ---
+LDG_SCRIPT = str(ROOT / "run/extensions/ldg_helfrich.py")
+LDG_SCENE = str(ROOT / "run/scenes/sphere_ldg_helfrich.toml")
+FO_SPHERE = str(ROOT / "run/scenes/sphere_fo_helfrich.toml")
+Q_FIXED = str(ROOT / "run/scenes/sphere_qtensor_fixed.toml")
+# a coarse, short closed-surface run (the well-posedness cases stop at t = 0)
+SMALL_SPHERE = ["--set", "surface.refinement=1", "--set", "time.t_end=2e-3", "--set",
+                "output.plots=false", "--set", "output.vtk=false"]
+BAD_EXTENSION = (
+    "import run\nrun.bootstrap_script(__file__)\nfrom run import api\n\n\n"
+    "@api.register_term\nclass Bad(api.EnergyTerm):\n    name = \"bad_term\"\n"
+    "    coefficients = (\"W\",)\n    kinds = (\"qtensor\",)\n\n"
+    "    def __init__(self, V):\n        super().__init__(V=V)\n\n"
+    "    def density(self, geo, q):\n        return 0\n\n\n"
+    "if __name__ == \"__main__\":\n    api.main(prog=__file__)\n")
+
+
+def _ldg(*sets):
+    return [LDG_SCENE] + [a for s in sets for a in ("--set", s)] + SMALL_SPHERE
+
+
+ISSUE21_TERMS = [
+    Case("terms-missing-extension-coefficient", _ldg("terms.ldg_coupling={L=0.04}"), 2,
+         ("[terms.ldg_coupling] needs the coefficient beta",),
+         "checks.term_coefficients: required coefficients", module=LDG_SCRIPT),
+    Case("terms-missing-builtin-coefficient", [FO_SPHERE, "--set", "energy.kappa=0", "--set",
+                                                "terms.helfrich={H0=1}"], 2,
+         ("[terms.helfrich] needs the coefficient kappa",),
+         "checks.term_coefficients: required coefficients"),
+    Case("terms-negative-bending-rigidity", [FO_SPHERE, "--set", "energy.kappa=0", "--set",
+                                              "terms.helfrich.kappa=-1"], 2,
+         ("terms.helfrich.kappa = -1.0", "must be a non-negative finite number"),
+         "checks.coefficient_key: SCHEMA energy.kappa's check"),
+    Case("terms-extension-negative-elastic-constant", _ldg("terms.ldg_coupling.L=-0.04"), 2,
+         ("terms.ldg_coupling.L = -0.04", "must be a positive finite number"),
+         "checks.coefficient_key: SCHEMA energy.L's check", module=LDG_SCRIPT),
+    Case("terms-extension-own-bounds", _ldg("terms.ldg_coupling.beta=1e9"), 2,
+         ("terms.ldg_coupling.beta", "must be in [-10, 10]"),
+         "checks.coefficient_key: the term's bounds", module=LDG_SCRIPT),
+    Case("terms-unknown-coefficient-suggests", _ldg("terms.ldg_coupling.bta=0.2"), 2,
+         ("terms.ldg_coupling.bta", "did you mean 'beta'"), "checks.term_coefficients",
+         module=LDG_SCRIPT),
+    Case("terms-coefficient-wrong-type", _ldg('terms.ldg_coupling.L="x"'), 2,
+         ('terms.ldg_coupling.L = "x"', "must be a number"), "checks.check_key",
+         module=LDG_SCRIPT),
+    Case("terms-given-twice-with-energy", _ldg("terms.helfrich={kappa=0.2}"), 2,
+         ("[terms.helfrich] is given twice", "energy.kappa = 0.1 > 0"),
+         "checks._terms_checks: _own_columns", module=LDG_SCRIPT),
+    Case("terms-given-twice-as-a-reported-part", _ldg("terms.extrinsic={K=0.1}"), 2,
+         ("[terms.extrinsic] is given twice", "set energy.L instead"),
+         "checks._terms_checks: EnergyTerm.columns", module=LDG_SCRIPT),
+    Case("terms-geometric-on-fixed-surface", [Q_FIXED, "--set", "terms.surface_tension.sigma=1"],
+         2, ("[terms.surface_tension]", "fixed surface"), "checks._terms_checks: motion"),
+    Case("extension-bad-definition", [LDG_SCENE], 2,
+         ("cannot register", "takes no keyword 'W'"), "api.register_term: check_definition",
+         _write("bad_ext.py", BAD_EXTENSION), module="bad_ext.py", allow_outside=("bad_ext.py",)),
+    Case("ill-posed-upper-lower-on-the-sphere",
+         [FO_SPHERE, "--set", "flow.gauge=upper", "--set", "flow.time_derivative=lower"]
+         + SMALL_SPHERE, 3, ("ill-posed at t=0", "(q.n)^2", "(x, y, z)"),
+         "checks.WellPosed: SymbolCheck in the tangent plane", status="stopped",
+         stop="ill-posed"),
+    Case("ill-posed-lower-upper-normal-motion",
+         [FO_SPHERE, "--set", "flow.gauge=lower", "--set", "flow.time_derivative=upper",
+          "--set", "flow.motion=normal"] + SMALL_SPHERE, 3,
+         ("ill-posed at t=0", "tangential mobility", "flow.motion = \"normal\""),
+         "checks.WellPosed: FlowModel.tangential_mobility", status="stopped", stop="ill-posed"),
+    Case("ill-posed-ldg-upper-upper-lower-lower",
+         _ldg("flow.gauge=upper-upper", "flow.time_derivative=lower-lower"), 3,
+         ("ill-posed at t=0", "Q-tensors", "c = 1 |q|^2"),
+         "checks.WellPosed: QTensor.in_frame + symbol_basis", status="stopped",
+         stop="ill-posed", module=LDG_SCRIPT),
+    Case("geometry-frozen-on-the-flat-rectangle",
+         [SCENE1, "--set", "solver.preconditioner=geometry-frozen", "--set",
+          "solver.jacobian=matrix-free"] + FAST, 2,
+         ("geometry-frozen", "flat rectangle", 'solver.preconditioner = "exact"'),
+         "checks._frozen_preconditioner"),
+    Case("geometry-frozen-on-a-fixed-surface",
+         [Q_FIXED, "--set", "solver.preconditioner=geometry-frozen"], 2,
+         ("nothing to freeze", "fixed surface"), "checks._frozen_preconditioner"),
+    Case("zero-field-on-the-sphere", [FO_SPHERE, "--set", 'field.initial=["0", "0", "0"]']
+         + SMALL_SPHERE, 2, ("is zero on this surface", "critical point", "field.noise"),
+         "initial._tangential_part", status="failed", stop="bad-input"),
+    Case("normal-field-on-the-sphere", [FO_SPHERE, "--set", 'field.initial=["x", "y", "z"]']
+         + SMALL_SPHERE, 2, ("no tangential part", "round-off", "critical point"),
+         "initial._tangential_part: ROUND_OFF", status="failed", stop="bad-input"),
+]
+
+
+@pytest.mark.parametrize("case", ISSUE21_TERMS, ids=[c.id for c in ISSUE21_TERMS])
+def test_issue21_terms_well_posedness_and_small_items(case, tmp_path):
+    r = run(tmp_path, case.args, module=case.module, out=case.out, before=case.before)
+    check(r, case.code, case.words, case.status, case.stop, allow_outside=case.allow_outside)
+    if case.stop == "ill-posed":
+        assert r.summary()["stop"]["t"] == 0.0 and len(r.rows()) == 1   # stopped at t = 0
+
+
+def test_issue21_extension_help_describes_the_extension(tmp_path):
+    r = run(tmp_path, ["--help"], module=LDG_SCRIPT, out=None)
+    check(r, 0, out=None)
+    assert "Landau-de Gennes-Helfrich" in r.out and "ldg_helfrich.py" in r.out.splitlines()[0]
+    assert "python3 -m run" not in r.out
+

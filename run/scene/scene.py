@@ -323,14 +323,10 @@ class Scene:
         the forms, so that changing a coefficient does not recompile them; plain floats to
         size a scene)."""
         from forms.energies import Energy, Helfrich, SurfaceTension, make_term
-        from run.process.errors import InputError
         e = self.energy
         k = self.field_kind
         terms = [] if k is None else k.energy_terms(lambda key: const(getattr(e, key)), self.flat)
-        for t in self.terms:
-            if any(x.name == t.name for x in terms):
-                raise InputError(f"[terms.{t.name}] is already part of the scene's energy (set "
-                                 "its coefficient in [energy] instead)")
+        for t in self.terms:     # (none given twice: run.scene.checks._terms_checks)
             terms.append(make_term(t.name, const, **t.values))
         if e.kappa > 0:
             terms.append(Helfrich(const(e.kappa), const(e.H0) if e.H0 != 0 else 0.0))
