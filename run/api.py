@@ -83,9 +83,9 @@ def register_term(cls):
 
 def make_term(name: str, const=float, **values):
     """A registered term from numbers checked as a scene's [terms.NAME] table is
-    (run.scene.checks.term_coefficients: required coefficients, bounds); an InputError says
+    (run.scene.terms.term_coefficients: required coefficients, bounds); an InputError says
     what is wrong."""
-    from run.scene.checks import term_coefficients
+    from run.scene.terms import term_coefficients
     from run.process.errors import InputError
     if name not in TERMS:
         raise InputError(f"no energy term {name!r} is registered (known: {', '.join(TERMS)})")

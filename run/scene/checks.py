@@ -13,16 +13,15 @@ from __future__ import annotations
 
 import copy
 import difflib
-import math
 from pathlib import Path
 
-from forms.energies import TERMS
 from forms.fields import KINDS
 from run.process.errors import InputError
 from run.scene.expressions import Expression
 from run.scene.scene import Scene
 from run.scene.schema import (CURVED_ONLY, FLAT_ONLY, INT64, MAX_PETSC_ENTRIES, MAX_STRING, NUM,
-                              SCHEMA, Key, type_name)
+                              SCHEMA, type_name)
+from run.scene.terms import terms_checks, terms_table
 from run.scene.tomltext import abbreviate, show
 from run.surfaces import SURFACES
 
@@ -95,7 +94,7 @@ def validate(data: dict, base: Path | None = None) -> Scene:
         if not isinstance(table, dict):
             raise InputError(f"[{sec}] must be a table, not {show(table)}")
         if sec == "terms":
-            out["terms"] = _terms_table(table)
+            out["terms"] = terms_table(table)
             continue
         if sec == "petsc":
             if len(table) > MAX_PETSC_ENTRIES:
@@ -140,7 +139,7 @@ def _surface_checks(s: dict, given: set, base: Path | None):
     changed = {(sec, k) for sec, k in given if s[sec][k] != SCHEMA[sec][k].default}
     _surface_keys(s, given, changed, surface, m)
     _field_checks(s, given, changed, m)
-    _terms_checks(s, surface.flat)
+    terms_checks(s, surface.flat)
     _expression_checks(s, m)
     if surface.from_file:
         _mesh_file(s, base)
@@ -335,103 +334,6 @@ def _field_checks(s: dict, given: set, changed: set, m: int):
     if len(fld["initial"]) != kind.n_initial(m):
         raise InputError(f"field.initial = {show(fld['initial'])}: field.kind = "
                          f"{show(kind_name)} on {where} needs {kind.initial_description(m)}")
-
-
-def _terms_table(table: dict) -> dict:
-    """[terms.NAME] tables: energy terms registered in forms.energies.TERMS (built-in or by
-    an extension script) with their coefficients, e.g. [terms.NAME] coefficient = 0.2, each
-    checked by term_coefficients."""
-    out = {}
-    for name, coeffs in table.items():
-        if name not in TERMS:
-            raise InputError(f"[terms.{abbreviate(str(name), 40)}]: no energy term of that name "
-                             f"is registered{_suggest(name, TERMS)} (known: "
-                             f"{', '.join(TERMS)}; an extension script registers its own)")
-        cls = TERMS[name]
-        if not isinstance(coeffs, dict):
-            raise InputError(f"terms.{name} = {show(coeffs)} must be a table of the term's "
-                             f"coefficients ({', '.join(cls.coefficients)})")
-        out[name] = term_coefficients(name, coeffs)
-    return out
-
-
-def coefficient_key(cls, k: str) -> Key:
-    """The schema Key a coefficient of a term class is checked with: its own ``bounds``, else
-    the [energy] key of the same name (the same meaning, the same bounds: a negative bending
-    rigidity is refused in [terms.helfrich] exactly as in [energy]), else any finite number."""
-    if k in cls.bounds:
-        lo, hi = cls.bounds[k]
-        return Key(NUM, None, f"a coefficient of {cls.name}",
-                   lambda v: None if lo <= v <= hi else f"must be in [{lo:g}, {hi:g}]")
-    if k in SCHEMA["energy"]:
-        key = SCHEMA["energy"][k]
-        return Key(NUM, key.default, f"as energy.{k}: {key.help}", key.check)
-    return Key(NUM, None, f"a coefficient of {cls.name}",
-               lambda v: None if math.isfinite(v) else "must be a finite number")
-
-
-def term_coefficients(name: str, coeffs: dict) -> dict:
-    """The checked coefficients of the registered term ``name`` (floats): no unknown one, every
-    required one (the constructor's parameters without a default) present, each within the
-    bounds of coefficient_key."""
-    cls = TERMS[name]
-    for k in coeffs:
-        if k not in cls.coefficients:
-            raise InputError(f"unknown coefficient 'terms.{name}.{abbreviate(str(k), 40)}'"
-                             f"{_suggest(str(k), cls.coefficients)} (the term {name} has: "
-                             f"{', '.join(cls.coefficients)})")
-    optional = cls.coefficient_defaults()
-    missing = [k for k in cls.coefficients if k not in coeffs and k not in optional]
-    if missing:
-        raise InputError(f"[terms.{name}] needs the coefficient{'s' if len(missing) > 1 else ''} "
-                         f"{', '.join(missing)} ({cls.formula or name}; set e.g. "
-                         f"--set terms.{name}.{missing[0]}=VALUE)")
-    return {k: float(check_key(f"terms.{name}.{k}", coefficient_key(cls, k), v))
-            for k, v in coeffs.items()}
-
-
-def _terms_checks(s: dict, flat: bool):
-    """Each [terms.NAME] against the field kind, the surface, the motion and the terms the
-    scene's [energy] already adds (a term given twice)."""
-    kind = s["field"]["kind"]
-    own = _own_columns(s, flat)
-    for name in s.get("terms", {}):
-        cls = TERMS[name]
-        if cls.kinds and kind not in cls.kinds:
-            raise InputError(f"[terms.{name}] applies to field.kind = "
-                             f"{' or '.join(repr(k) for k in cls.kinds)}, not to "
-                             f"field.kind = {show(kind)}")
-        if flat and not cls.flat:
-            raise InputError(f"[terms.{name}] needs a curved surface (it involves the "
-                             "curvature); the flat rectangle has none")
-        if not cls.kinds and s["flow"]["motion"] == "none":
-            raise InputError(f"[terms.{name}] is an energy of the surface alone and has no "
-                             "effect on a fixed surface (flow.motion = \"none\")")
-        twice = [c for c in cls.columns() if c in own]
-        if twice:
-            src, keys = own[twice[0]]
-            keys = [k for k in keys if k in SCHEMA["energy"]]
-            instead = (f"set {', '.join('energy.' + k for k in keys)} instead" if keys
-                       else "remove [terms." + name + "]")
-            raise InputError(f"[terms.{name}] is given twice: the scene's energy already has "
-                             f"the term {twice[0]!r} ({src}); {instead}")
-
-
-def _own_columns(s: dict, flat: bool) -> dict:
-    """The energy.csv columns of the terms [energy] adds (the field kind's own terms,
-    Helfrich for kappa > 0, surface tension for sigma > 0): column -> (where it comes from,
-    the coefficients of its term)."""
-    from forms.energies import Helfrich, SurfaceTension
-    e, kind = s["energy"], KINDS.get(s["field"]["kind"])
-    terms = [] if kind is None else kind.energy_terms(lambda k: float(e[k]), flat)
-    src = {t.name: f"field.kind = {show(s['field']['kind'])}" for t in terms}
-    if e["kappa"] > 0:
-        terms.append(Helfrich(e["kappa"], e["H0"]))
-        src["helfrich"] = f"energy.kappa = {e['kappa']:g} > 0"
-    if e["sigma"] > 0:
-        terms.append(SurfaceTension(e["sigma"]))
-        src["surface_tension"] = f"energy.sigma = {e['sigma']:g} > 0"
-    return {c: (src[t.name], type(t).coefficients) for t in terms for c in type(t).columns()}
 
 
 def _mesh_file(s: dict, base: Path | None):

@@ -326,7 +326,7 @@ class Scene:
         e = self.energy
         k = self.field_kind
         terms = [] if k is None else k.energy_terms(lambda key: const(getattr(e, key)), self.flat)
-        for t in self.terms:     # (none given twice: run.scene.checks._terms_checks)
+        for t in self.terms:     # (none given twice: run.scene.terms.terms_checks)
             terms.append(make_term(t.name, const, **t.values))
         if e.kappa > 0:
             terms.append(Helfrich(const(e.kappa), const(e.H0) if e.H0 != 0 else 0.0))
