@@ -183,7 +183,7 @@ class FieldKind:
         """What the output shows of a field of this kind, from its nodal block values."""
         return self.view_class(self.to_cartesian(block, m), normals)
 
-    # -- the principal symbol of a pair (run.driver.stability, flat scenes) --------------------
+    # -- the principal symbol of a pair (run.driver.stability; in a tangent frame: in_frame) ----
     #: orthonormal basis (columns) of the field space in row-major Cartesian components,
     #: m = 2; None: the kind has a single gauge, there is no pair to check
     symbol_basis: np.ndarray | None = None
