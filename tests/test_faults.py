@@ -730,6 +730,12 @@ ISSUE21_TERMS = [
     Case("terms-given-twice-as-a-reported-part", _ldg("terms.extrinsic={K=0.1}"), 2,
          ("[terms.extrinsic] is given twice", "set energy.L instead"),
          "scene.terms.terms_checks: EnergyTerm.columns", module=LDG_SCRIPT),
+    Case("terms-table-twice-in-a-scene-file", ["s.toml"], 2,
+         ("s.toml", "Cannot declare ('terms', 'ldg_coupling') twice"),
+         "scene.parse_toml (TOML: a table is declared once)",
+         _write("s.toml", '[surface]\nkind = "sphere"\n[field]\nkind = "qtensor"\n'
+                '[terms.ldg_coupling]\nL = 0.04\nbeta = 0.2\n[terms.ldg_coupling]\nL = 0.1\n'),
+         module=LDG_SCRIPT, allow_outside=("s.toml",)),
     Case("terms-geometric-on-fixed-surface", [Q_FIXED, "--set", "terms.surface_tension.sigma=1"],
          2, ("[terms.surface_tension]", "fixed surface"), "scene.terms.terms_checks: motion"),
     Case("extension-bad-definition", [LDG_SCENE], 2,
