@@ -64,8 +64,11 @@ def symbol(kind, gauge, time_derivative, q, n):
     """C(n) = E^T B_Phi(n) B_Psi(n)^T E on the kind's field space (E = kind.symbol_basis):
     (P, k, k) for fields q (P, 2) or (P, 2, 2) and unit directions n (P, 2)."""
     E = kind.symbol_basis
-    C = np.einsum("pij,pkj->pik", _B(kind, time_derivative, q, n), _B(kind, gauge, q, n))
-    return np.einsum("ia,pij,jb->pab", E, C, E)
+    # (batched matrix products: the three-operand einsum took 90 % of a check's 0.16 s on the
+    # sphere at refinement 3, evaluated at every step)
+    BE_phi = np.swapaxes(_B(kind, time_derivative, q, n), 1, 2) @ E     # (P, 2, k)
+    BE_psi = np.swapaxes(_B(kind, gauge, q, n), 1, 2) @ E
+    return np.swapaxes(BE_phi, 1, 2) @ BE_psi
 
 
 def tensor_symbol(gauge, time_derivative, q, n, kind="qtensor"):
