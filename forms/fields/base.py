@@ -183,10 +183,15 @@ class FieldKind:
         """What the output shows of a field of this kind, from its nodal block values."""
         return self.view_class(self.to_cartesian(block, m), normals)
 
-    # -- the principal symbol of a pair (run.driver.stability, flat scenes) --------------------
+    # -- the principal symbol of a pair (run.driver.stability; in a tangent frame: in_frame) ----
     #: orthonormal basis (columns) of the field space in row-major Cartesian components,
     #: m = 2; None: the kind has a single gauge, there is no pair to check
     symbol_basis: np.ndarray | None = None
+
+    def in_frame(self, q, F) -> np.ndarray:
+        """The components of tangential fields q (P, 3) or (P, 3, 3) in orthonormal tangent
+        frames F (P, 3, 2): F^T q (vectors), F^T q F (2-tensors), the flat symbol's input."""
+        raise NotImplementedError
 
     def transport_columns(self, transport, G, q) -> np.ndarray:
         """T[G] q for many points (P, ...) as (P, k) numbers: Psi[G] q (vectors), Psi_1 q +

@@ -13,16 +13,15 @@ from __future__ import annotations
 
 import copy
 import difflib
-import math
 from pathlib import Path
 
-from forms.energies import TERMS
 from forms.fields import KINDS
 from run.process.errors import InputError
 from run.scene.expressions import Expression
 from run.scene.scene import Scene
 from run.scene.schema import (CURVED_ONLY, FLAT_ONLY, INT64, MAX_PETSC_ENTRIES, MAX_STRING, NUM,
                               SCHEMA, type_name)
+from run.scene.terms import terms_checks, terms_table
 from run.scene.tomltext import abbreviate, show
 from run.surfaces import SURFACES
 
@@ -57,10 +56,15 @@ def _too_big(v, depth=0) -> str | None:
 
 
 def _check_value(sec, k, v):
-    key = SCHEMA[sec][k]
+    return check_key(f"{sec}.{k}", SCHEMA[sec][k], v)
+
+
+def check_key(label: str, key, v):
+    """A value against a schema Key (its type, then its check): the value as the schema keeps
+    it (numbers as floats), or an InputError naming ``label`` and what is allowed."""
     msg = _too_big(v)
     if msg:
-        raise InputError(f"{sec}.{k} = {show(v)} {msg}")
+        raise InputError(f"{label} = {show(v)} {msg}")
     if key.type is NUM:
         ok = isinstance(v, NUM) and not isinstance(v, bool)
         if ok:
@@ -68,11 +72,11 @@ def _check_value(sec, k, v):
     else:
         ok = isinstance(v, key.type) and not (key.type is int and isinstance(v, bool))
     if not ok:
-        raise InputError(f"{sec}.{k} = {show(v)}: must be {type_name(key.type)} ({key.help})")
+        raise InputError(f"{label} = {show(v)}: must be {type_name(key.type)} ({key.help})")
     if key.check:
         msg = key.check(v)
         if msg:
-            raise InputError(f"{sec}.{k} = {show(v)}: {msg}")
+            raise InputError(f"{label} = {show(v)}: {msg}")
     return v
 
 
@@ -90,7 +94,7 @@ def validate(data: dict, base: Path | None = None) -> Scene:
         if not isinstance(table, dict):
             raise InputError(f"[{sec}] must be a table, not {show(table)}")
         if sec == "terms":
-            out["terms"] = _terms_table(table)
+            out["terms"] = terms_table(table)
             continue
         if sec == "petsc":
             if len(table) > MAX_PETSC_ENTRIES:
@@ -135,7 +139,7 @@ def _surface_checks(s: dict, given: set, base: Path | None):
     changed = {(sec, k) for sec, k in given if s[sec][k] != SCHEMA[sec][k].default}
     _surface_keys(s, given, changed, surface, m)
     _field_checks(s, given, changed, m)
-    _terms_checks(s, surface.flat)
+    terms_checks(s, surface.flat)
     _expression_checks(s, m)
     if surface.from_file:
         _mesh_file(s, base)
@@ -199,7 +203,7 @@ def _geometric_flow_checks(s: dict, changed: set):
     for k in ("initial", "noise", "seed"):
         if ("field", k) in changed:
             raise InputError(f"field.{k} needs a field; field.kind = \"none\"")
-    if e["kappa"] == 0 and e["sigma"] == 0:
+    if e["kappa"] == 0 and e["sigma"] == 0 and not s.get("terms"):
         raise InputError("field.kind = \"none\" with energy.kappa = 0 and energy.sigma = 0: "
                          "there is no energy to minimize")
 
@@ -224,11 +228,7 @@ def _motion_checks(s: dict, flat: bool, changed: set):
                 raise InputError(f"constraints.{k} on a fixed surface (flow.motion = \"none\")")
     if e["H0"] != 0 and e["kappa"] == 0:
         raise InputError(f"energy.H0 = {e['H0']:g} needs a bending rigidity energy.kappa > 0")
-    if s["solver"]["preconditioner"] == "geometry-frozen" and (
-            s["solver"]["jacobian"] == "assembled" or (flat and s["solver"]["jacobian"] == "auto")):
-        raise InputError("solver.preconditioner = \"geometry-frozen\" is a preconditioner for "
-                         "the matrix-free operator only; set solver.jacobian = \"matrix-free\" "
-                         "(or use solver.preconditioner = \"exact\")")
+    _frozen_preconditioner(s, flat)
     if f["observer"] != "material":
         if f["motion"] == "none":
             raise InputError(f"flow.observer = \"{f['observer']}\" on a fixed surface "
@@ -253,6 +253,35 @@ def _motion_checks(s: dict, flat: bool, changed: set):
     if ("constraints", "stiffness") in changed and not (c["area"] or c["volume"]):
         raise InputError("constraints.stiffness is set but neither constraints.area nor "
                          "constraints.volume is on")
+
+
+def _frozen_preconditioner(s: dict, flat: bool):
+    """solver.preconditioner = "geometry-frozen" freezes the field energy's dependence on a
+    moving closed surface in the Jacobian of the matrix-free operator (forms.flow.
+    preconditioner_rows). The flat rectangle's Jacobian is always assembled whole (forms.system:
+    nothing is frozen there), so asking for it would only replace the Newton operator by
+    finite differences, which failed at the short steps that land on snapshot times (flat 1D
+    twist: no step below 1.7e-15 converged at t = 0.016); a fixed surface or a geometric flow
+    has nothing to freeze. Each refusal names what works."""
+    sol = s["solver"]
+    if sol["preconditioner"] != "geometry-frozen":
+        return
+    if flat:
+        raise InputError("solver.preconditioner = \"geometry-frozen\" is for moving closed "
+                         "surfaces; the flat rectangle's Jacobian is assembled whole (nothing "
+                         "of it is frozen) and cheap: use solver.preconditioner = \"exact\" "
+                         "(the default)")
+    if s["flow"]["motion"] == "none" or s["field"]["kind"] not in KINDS:
+        what = ("on a fixed surface (flow.motion = \"none\")" if s["flow"]["motion"] == "none"
+                else "without a field (field.kind = \"none\")")
+        raise InputError(f"solver.preconditioner = \"geometry-frozen\" has nothing to freeze "
+                         f"{what}: it freezes a field energy's dependence on a moving surface; "
+                         "use solver.preconditioner = \"exact\" (the default)")
+    if sol["jacobian"] == "assembled":
+        raise InputError("solver.preconditioner = \"geometry-frozen\" is a preconditioner for "
+                         "the matrix-free operator only; set solver.jacobian = \"matrix-free\" "
+                         "(the default on closed surfaces, \"auto\") or use "
+                         "solver.preconditioner = \"exact\"")
 
 
 def _field_checks(s: dict, given: set, changed: set, m: int):
@@ -305,43 +334,6 @@ def _field_checks(s: dict, given: set, changed: set, m: int):
     if len(fld["initial"]) != kind.n_initial(m):
         raise InputError(f"field.initial = {show(fld['initial'])}: field.kind = "
                          f"{show(kind_name)} on {where} needs {kind.initial_description(m)}")
-
-
-def _terms_table(table: dict) -> dict:
-    """[terms.NAME] tables: energy terms registered in forms.energies.TERMS (built-in or by
-    an extension script) with their coefficients, e.g. [terms.NAME] coefficient = 0.2."""
-    out = {}
-    for name, coeffs in table.items():
-        if name not in TERMS:
-            raise InputError(f"[terms.{abbreviate(str(name), 40)}]: no energy term of that name "
-                             f"is registered{_suggest(name, TERMS)} (known: "
-                             f"{', '.join(TERMS)}; an extension script registers its own)")
-        cls = TERMS[name]
-        if not isinstance(coeffs, dict):
-            raise InputError(f"terms.{name} = {show(coeffs)} must be a table of the term's "
-                             f"coefficients ({', '.join(cls.coefficients)})")
-        for k, v in coeffs.items():
-            if k not in cls.coefficients:
-                raise InputError(f"unknown coefficient 'terms.{name}.{abbreviate(str(k), 40)}' "
-                                 f"(the term {name} has: {', '.join(cls.coefficients)})")
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or _too_big(v) or \
-                    not math.isfinite(v):
-                raise InputError(f"terms.{name}.{k} = {show(v)}: must be a finite number")
-        out[name] = {k: float(v) for k, v in coeffs.items()}
-    return out
-
-
-def _terms_checks(s: dict, flat: bool):
-    kind = s["field"]["kind"]
-    for name in s.get("terms", {}):
-        cls = TERMS[name]
-        if cls.kinds and kind not in cls.kinds:
-            raise InputError(f"[terms.{name}] applies to field.kind = "
-                             f"{' or '.join(repr(k) for k in cls.kinds)}, not to "
-                             f"field.kind = {show(kind)}")
-        if flat and not cls.flat:
-            raise InputError(f"[terms.{name}] needs a curved surface (it involves the "
-                             "curvature); the flat rectangle has none")
 
 
 def _mesh_file(s: dict, base: Path | None):
