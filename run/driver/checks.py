@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from run.process.errors import RunStopped
+from run.process.errors import InputError, RunStopped
 
 RETRY = "retry"
 
@@ -175,7 +175,11 @@ class MaxSteps(StateCheck):
 class MeshQuality(StateCheck):
     """A moving closed surface whose total-Lagrangian mesh degenerates (output.min_angle):
     stop with the time, the place and the angle rather than go on with meaningless cells
-    (the geometry and curvature of a sliver are not resolved)."""
+    (the geometry and curvature of a sliver are not resolved). Asked at t = 0 too: a mesh
+    (with surface.displacement) that is already degenerate there is bad input, not something
+    the flow did."""
+
+    at_start = True
 
     def __init__(self, problem, min_angle: float):
         self.problem, self.tol = problem, min_angle
@@ -185,6 +189,13 @@ class MeshQuality(StateCheck):
         if angle >= self.tol:
             return None
         place = ", ".join(f"{v:.3g}" for v in at)
+        if step.t_new == 0.0 and step.dt == 0.0:
+            raise InputError(
+                f"the mesh is already degenerate at t = 0, before any step: its smallest "
+                f"angle is {angle:.3g} degrees (< output.min_angle = {self.tol:g}) near the "
+                f"reference point (x, y, z)=({place}); a moving surface stops there at once: "
+                "use a mesh with better shaped triangles (or a milder surface.displacement), "
+                "or lower output.min_angle")
         return RunStopped(
             "degenerate-mesh",
             f"the Lagrangian mesh degenerates at t={step.t_new:.6g}: its smallest angle fell "

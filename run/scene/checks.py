@@ -345,23 +345,40 @@ def _terms_checks(s: dict, flat: bool):
 
 
 def _mesh_file(s: dict, base: Path | None):
-    """surface.file: given, readable, a closed triangle mesh (checked on every rank alike)."""
-    from run.surfaces.meshes import MeshError, check_closed, read_msh
-    name = s["surface"]["file"]
+    """surface.file: given, a checked mesh file (run.surfaces.meshcheck: a bounded regular
+    text file, one closed connected oriented 2-manifold, ...), surface.geometry_degree and
+    surface.refinement that fit it, and, where the surface moves, a smallest angle at t = 0
+    above output.min_angle (else the first step would stop as if the flow had degraded it).
+
+    Like every scene check this runs on every rank alike before MPI starts, so a bad file
+    stops each rank by itself (no rank waits for another); rank 0's build reuses the copy
+    it checked (run.surfaces.meshes.read_msh)."""
+    from run.surfaces import meshcheck, meshes
+    from run.surfaces.registry import mesh_file_keys
+    sf = s["surface"]
+    name = sf["file"]
     if not name:
         raise InputError("surface.kind = \"mesh\" needs surface.file (a gmsh .msh file)")
     path = Path(name)
     if not path.is_absolute() and base is not None:
         path = (base / path)
-    s["surface"]["file"] = str(path)
-    try:
-        p, c = read_msh(path)
-        check_closed(p, c, f"mesh file {name!r}")
-    except MeshError as err:
-        raise InputError(f"surface.file = {show(name)}: {err}") from None
-    if s["surface"]["geometry_degree"] == 2 and c.shape[1] != 6:
-        raise InputError(f"surface.geometry_degree = 2 needs 6-node triangles in {name!r} "
-                         "(it has 3-node ones); use geometry_degree = 1")
+    sf["file"] = str(path)
+    p, c = meshes.read_msh(path, s["limits"]["max_mesh_bytes"], name=show(name))
+    msg = mesh_file_keys(show(name), sf["geometry_degree"], sf["refinement"], c.shape[1])
+    if msg:
+        raise InputError(msg)
+    angle_bound = s["output"]["min_angle"]
+    if s["flow"]["motion"] != "none" and angle_bound > 0:
+        # flat subdivisions keep the angles; the first subdivision of curved triangles does not
+        q, t = meshes.refine_linear(p, c, 1) if c.shape[1] == 6 and sf["refinement"] else (p, c)
+        angle, k = meshcheck.min_angle(q, t[:, :3])
+        if angle < angle_bound:
+            at = ", ".join(f"{v:.4g}" for v in q[t[k, :3]].mean(axis=0))
+            raise InputError(f"mesh file {show(name)}: the mesh is already degenerate at t = 0: "
+                             f"its smallest angle is {angle:.3g} degrees (the triangle at "
+                             f"({at})), below output.min_angle = {angle_bound:g}, where a "
+                             "moving surface stops; remesh it with better shaped triangles, "
+                             "or lower output.min_angle")
 
 
 def _cross_checks(s: dict):
@@ -393,8 +410,7 @@ def _limits(scene: Scene):
     lim = scene.limits
     unknowns = scene.unknowns_per_node * scene.nodes
     if unknowns > lim.max_unknowns:
-        what = (f"surface.cells = {show(list(scene.surface.cells))}" if scene.flat
-                else f"surface.refinement = {scene.surface.refinement}")
+        what = scene.surface_kind.sized_by(scene.surface)
         raise InputError(
             f"{what} with discretization.degree = "
             f"{scene.discretization.degree} asks for {unknowns:.3g} unknowns "

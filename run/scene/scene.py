@@ -145,6 +145,7 @@ class LimitsSection:
     max_quadrature_degree: int
     max_snapshots: int
     max_steps: int
+    max_mesh_bytes: int
 
 
 @dataclass(frozen=True)

@@ -357,6 +357,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "max_snapshots": Key(int, 1000, "most snapshot times in output.times (each writes "
                              "a .vtu file)", _count(1, 10 ** 7)),
         "max_steps": Key(int, 10_000_000, "most time steps of one run", _count(1, 10 ** 12)),
+        # a mesh file is read on every rank before anything starts: ~1M nodes in 64 MB
+        "max_mesh_bytes": Key(int, 64 << 20, "largest mesh file (surface.file) in bytes",
+                              _count(1, 1 << 40)),
     },
     "terms": {},  # free-form: [terms.NAME] coefficients of registered energy terms
     "petsc": {},  # free-form: options set under the solver's prefix (e.g. snes_rtol = 1e-8)

@@ -51,10 +51,16 @@ def closed_surface(comm, kind: str, points, cells, degree: int) -> ClosedSurface
     from run.process import compat
     from run.surfaces import meshes
     h = chi = 0
+    err = None
     if comm.rank == 0:
-        chi = meshes.check_closed(points, cells)
-        h = meshes.edge_length(points, cells)
-    h, chi = comm.bcast((h, chi), root=0)
+        try:
+            chi = meshes.check_closed(points, cells, f"the {kind} mesh")
+            h = meshes.edge_length(points, cells)
+        except meshes.MeshError as e:
+            err = str(e)
+    h, chi, err = comm.bcast((h, chi, err), root=0)
+    if err is not None:         # every rank stops with rank 0's refusal
+        raise meshes.MeshError(err)
     mesh = compat.create_mesh(comm, cells, points, "triangle", 3, degree=degree, ghosts=True)
     ncell = compat.num_cells_local(mesh, ghosts=True)
     gdm = compat.geometry_dofmap(mesh)[:ncell]

@@ -9,20 +9,21 @@ the exact surface.
 * ``icosphere(level)``: an icosahedron subdivided ``level`` times (10 * 4^level + 2 vertices),
   vertices projected to the unit sphere; ``ellipsoid`` maps it by (x, y, z) -> (a x, b y, c z).
 * ``torus(R, r, n_major, n_minor)``: a structured grid in the two angles.
-* ``read_msh(path)``: a gmsh file (MSH 2.2 or 4.1, ASCII), 3- or 6-node triangles.
+* ``read_msh(path)``: a gmsh file (MSH 2.2 or 4.1, ASCII; run.surfaces.gmsh), 3- or 6-node
+  triangles, checked (run.surfaces.meshcheck).
 """
 from __future__ import annotations
 
 import math
-from pathlib import Path
+import os
+import stat
 
 import numpy as np
 
+from run.surfaces import gmsh, meshcheck
+from run.surfaces.meshcheck import MeshError  # noqa: F401  (raised by the readers and checks)
+
 GMSH_TO_DOLFINX_P2 = [0, 1, 2, 4, 5, 3]   # gmsh: v0 v1 v2 m01 m12 m20
-
-
-class MeshError(ValueError):
-    """A mesh (file) that cannot be used; the message says why."""
 
 
 # -- subdivision and curved triangles ---------------------------------------------------------
@@ -125,33 +126,13 @@ def signed_volume(p, c) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, d)).sum() / 6.0)
 
 
-def check_closed(p, c, name="the mesh"):
-    """A closed, consistently oriented 2-manifold: every edge in exactly two triangles, once
-    in each direction. Returns the Euler characteristic."""
-    if c.ndim != 2 or c.shape[1] not in (3, 6) or len(c) == 0:
-        raise MeshError(f"{name} has no triangles")
-    if c.min() < 0 or c.max() >= len(p):
-        raise MeshError(f"{name} refers to nodes that do not exist")
-    tri = c[:, :3]
-    a, b, d = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
-    area = 0.5 * np.linalg.norm(np.cross(b - a, d - a), axis=1)
-    if np.any(area <= 1e-14 * max(area.max(), 1e-300)):
-        raise MeshError(f"{name} has {int(np.sum(area <= 1e-14 * area.max()))} degenerate "
-                        "triangles")
-    directed = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
-    und = np.sort(directed, axis=1)
-    uniq, counts = np.unique(und, axis=0, return_counts=True)
-    if np.any(counts != 2):
-        nb = int(np.sum(counts == 1))
-        raise MeshError(f"{name} is not a closed surface ({nb} boundary edges, "
-                        f"{int(np.sum(counts > 2))} edges in more than two triangles); "
-                        "gaugeflow needs closed surfaces")
-    d_uniq = np.unique(directed, axis=0)
-    if len(d_uniq) != len(directed):
-        raise MeshError(f"{name} is not consistently oriented (some edge is traversed twice "
-                        "in the same direction)")
-    nverts = len(np.unique(tri))
-    return nverts - len(uniq) + len(tri)
+def check_closed(p, c, name="the mesh") -> int:
+    """A closed connected consistently oriented 2-manifold (run.surfaces.meshcheck): returns
+    the Euler characteristic."""
+    try:
+        return meshcheck.check_surface(p, c).euler_characteristic
+    except MeshError as e:
+        raise MeshError(f"{name} {e}") from None
 
 
 def orient_outward(p, c):
@@ -165,106 +146,52 @@ def orient_outward(p, c):
 
 
 # -- gmsh files -----------------------------------------------------------------------------------
-def read_msh(path: Path):
-    """(points, cells) of the triangles in a gmsh ASCII file (MSH 2.2 or 4.1). Mid-edge
-    nodes of 6-node triangles are reordered for DOLFINx. Unused nodes are dropped."""
-    path = Path(path)
+_CHECKED: dict = {}      # (path, inode, size, mtime) -> checked (points, cells), a few files
+
+
+def read_msh(path, max_bytes: int | None = None, name: str | None = None):
+    """(points, cells) of the triangles in a gmsh ASCII file (MSH 2.2 or 4.1), checked
+    (run.surfaces.meshcheck: a bounded regular text file, one closed connected oriented
+    2-manifold...). Mid-edge nodes of 6-node triangles are reordered for DOLFINx; unused
+    nodes are dropped. A MeshError says "mesh file NAME: what is wrong, where". The checked
+    arrays are kept for the same unchanged file (the scene's checks, its size and the build
+    read it once; ``max_bytes`` None: the bound it was checked with, else
+    limits.max_mesh_bytes's default)."""
+    name = str(path) if name is None else name
+    key = _file_key(path)
+    if key is not None and key in _CHECKED and (max_bytes is None or key[2] <= max_bytes):
+        p, c = _CHECKED[key]
+        return p.copy(), c.copy()
+    if max_bytes is None:
+        max_bytes = meshcheck.DEFAULT_MAX_BYTES
     try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as e:
-        raise MeshError(f"cannot read mesh file {str(path)!r}: "
-                        f"{getattr(e, 'strerror', None) or e}") from None
-    sections = {}
-    lines = text.splitlines()
-    k = 0
-    while k < len(lines):
-        line = lines[k].strip()
-        if line.startswith("$") and not line.startswith("$End"):
-            name = line[1:]
-            end = f"$End{name}"
-            j = k + 1
-            while j < len(lines) and lines[j].strip() != end:
-                j += 1
-            sections[name] = lines[k + 1:j]
-            k = j
-        k += 1
-    if "MeshFormat" not in sections or "Nodes" not in sections or "Elements" not in sections:
-        raise MeshError(f"{path} is not a gmsh ASCII mesh ($MeshFormat, $Nodes, $Elements)")
-    try:
-        version, binary = sections["MeshFormat"][0].split()[:2]
-        if binary != "0":
-            raise MeshError(f"{path} is a binary gmsh file; save it as ASCII "
-                            "(gmsh -save_all -format msh41 with Mesh.Binary = 0)")
-        if version.startswith("4"):
-            tags, xyz, tri = _msh4(sections)
-        elif version.startswith("2"):
-            tags, xyz, tri = _msh2(sections)
-        else:
-            raise MeshError(f"{path}: MSH format {version} is not supported (2.2 or 4.1)")
-    except (ValueError, IndexError) as e:
-        if isinstance(e, MeshError):
-            raise
-        raise MeshError(f"{path}: malformed gmsh file ({e})") from None
-    if not tri:
-        raise MeshError(f"{path} has no triangles (element types 2 or 9)")
-    kinds = {len(t) for t in tri}
-    if len(kinds) != 1:
-        raise MeshError(f"{path} mixes 3-node and 6-node triangles")
-    index = {t: i for i, t in enumerate(tags)}
-    cells = np.array([[index[n] for n in t] for t in tri], dtype=np.int64)
-    if cells.shape[1] == 6:
-        cells = cells[:, GMSH_TO_DOLFINX_P2]
+        mesh = gmsh.parse(meshcheck.read_text(path, max_bytes))
+        cells = gmsh.cells_of(mesh)
+        if cells.shape[1] == 6:
+            cells = cells[:, GMSH_TO_DOLFINX_P2]
+        xyz = meshcheck.check_points(mesh.xyz, mesh.tags)
+        meshcheck.check_scale(meshcheck.check_surface(xyz, cells, mesh.tags, mesh.elements))
+    except MeshError as e:
+        raise MeshError(f"mesh file {name}: {e}") from None
     used = np.unique(cells)
     remap = -np.ones(len(xyz), dtype=np.int64)
     remap[used] = np.arange(len(used))
-    return np.asarray(xyz, float)[used], remap[cells]
+    p, c = xyz[used], remap[cells]
+    if key is not None:
+        while len(_CHECKED) >= 4:
+            _CHECKED.pop(next(iter(_CHECKED)))
+        _CHECKED[key] = (p.copy(), c.copy())
+    return p, c
 
 
-def _msh4(s):
-    head = s["Nodes"][0].split()
-    nblocks = int(head[0])
-    tags, xyz = [], []
-    k = 1
-    for _ in range(nblocks):
-        _, _, parametric, n = (int(x) for x in s["Nodes"][k].split())
-        k += 1
-        block_tags = [int(s["Nodes"][k + i]) for i in range(n)]
-        k += n
-        for i in range(n):
-            vals = [float(x) for x in s["Nodes"][k + i].split()]
-            xyz.append(vals[:3])
-        k += n
-        tags += block_tags
-    tri = []
-    head = s["Elements"][0].split()
-    nblocks = int(head[0])
-    k = 1
-    for _ in range(nblocks):
-        _, _, etype, n = (int(x) for x in s["Elements"][k].split())
-        k += 1
-        for i in range(n):
-            vals = [int(x) for x in s["Elements"][k + i].split()]
-            if etype in (2, 9):
-                tri.append(vals[1:])
-        k += n
-    return tags, xyz, tri
-
-
-def _msh2(s):
-    n = int(s["Nodes"][0])
-    tags, xyz = [], []
-    for line in s["Nodes"][1:1 + n]:
-        v = line.split()
-        tags.append(int(v[0]))
-        xyz.append([float(x) for x in v[1:4]])
-    m = int(s["Elements"][0])
-    tri = []
-    for line in s["Elements"][1:1 + m]:
-        v = [int(x) for x in line.split()]
-        etype, ntags = v[1], v[2]
-        if etype in (2, 9):
-            tri.append(v[3 + ntags:])
-    return tags, xyz, tri
+def _file_key(path):
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    if not stat.S_ISREG(st.st_mode):
+        return None
+    return (os.path.realpath(path), st.st_ino, st.st_size, st.st_mtime_ns)
 
 
 def refine_linear(p, c, levels: int):

@@ -25,7 +25,9 @@ class SurfaceKind:
     section alone. ``flat``: the periodic rectangle with in-plane motion (2 Cartesian
     components) rather than a closed surface in R^3; ``own_keys``: the surface.* keys only
     this kind has; ``defaults``: surface.* defaults of this kind that differ from the
-    schema's; ``from_file``: the mesh comes from surface.file (checked when the scene is)."""
+    schema's; ``from_file``: the mesh comes from surface.file (checked when the scene is);
+    ``sized_by(surface)``: the keys (and values) that set the mesh's size, for the message
+    of a mesh beyond the input limits."""
 
     name: str
     description: str
@@ -36,6 +38,7 @@ class SurfaceKind:
     own_keys: tuple = ()
     defaults: dict = field(default_factory=dict)
     from_file: bool = False
+    sized_by: Callable = lambda s: f"surface.refinement = {s.refinement}"
 
 
 # -- the periodic rectangle -----------------------------------------------------------------
@@ -50,6 +53,10 @@ def _rect_nodes(s, degree: int) -> int:
     return degree * ny if s.symmetry == "y1" else (1 + 3 * (degree - 1)) * nx * ny
 
 
+def _rect_sized_by(s):
+    return f"surface.cells = [{s.cells[0]}, {s.cells[1]}]"
+
+
 def _rect_build(comm, s):
     from run.surfaces.periodic import periodic_rectangle
     return periodic_rectangle(comm, s.size, s.cells, s.symmetry)
@@ -58,10 +65,18 @@ def _rect_build(comm, s):
 # -- closed surfaces ----------------------------------------------------------------------------
 def _closed_build(generator):
     def build(comm, s):
+        """Rank 0 makes (or reads) the mesh; a refusal there stops every rank with it."""
         from run.surfaces.closed import closed_surface
-        pts = cells = None
+        from run.surfaces.meshcheck import MeshError
+        pts = cells = err = None
         if comm.rank == 0:
-            pts, cells = generator(s, s.geometry_degree)
+            try:
+                pts, cells = generator(s, s.geometry_degree)
+            except MeshError as e:
+                err = str(e)
+        err = comm.bcast(err, root=0)
+        if err is not None:
+            raise MeshError(err)
         return closed_surface(comm, s.kind, pts, cells, s.geometry_degree)
     return build
 
@@ -79,6 +94,20 @@ def _torus_grid(s):
 def _torus_size(s):
     n_major, n_minor = _torus_grid(s)
     return n_major * n_minor, 2 * n_major * n_minor
+
+
+def _torus_sized_by(s):
+    """The tube has 6 2^l cells around it and R/r times as many go around the axis: an
+    extreme ratio, not the refinement, is what makes a torus mesh huge."""
+    R, r = s.radii
+    n_major, n_minor = _torus_grid(s)
+    return (f"surface.radii = [{R:g}, {r:g}] (R/r = {R / r:.3g}: {n_major} cells around the "
+            f"axis for {n_minor} around the tube at surface.refinement = {s.refinement})")
+
+
+def _mesh_sized_by(s):
+    return f"surface.refinement = {s.refinement} of a mesh file of " \
+        f"{_mesh_size(s)[1] // 4 ** s.refinement} triangles"
 
 
 def _p_nodes(vertices, cells, degree):
@@ -103,12 +132,27 @@ def _torus_gen(s, degree):
     return meshes.torus(R, r, n_major, n_minor, degree)
 
 
+def mesh_file_keys(name: str, degree: int, refinement: int, ncols: int):
+    """surface.geometry_degree and surface.refinement against a mesh file with ``ncols``-node
+    triangles: the text of the refusal, or None."""
+    if degree == 2 and ncols != 6:
+        return (f"surface.geometry_degree = 2 needs 6-node triangles in mesh file {name} (it "
+                "has 3-node ones); use geometry_degree = 1, or a file meshed with order 2")
+    if degree == 2 and refinement:
+        return (f"surface.refinement = {refinement} with surface.geometry_degree = 2: the "
+                "subdivided triangles of a mesh file are flat (there is no exact surface to "
+                "put their new mid-edge nodes on); use surface.geometry_degree = 1 with "
+                "refinement (the file's mid-edge nodes then become vertices, keeping its "
+                "curved geometry), or refinement = 0")
+    return None
+
+
 def _mesh_gen(s, degree):
     from run.surfaces import meshes
     p, c = meshes.read_msh(s.file)
-    if degree == 2 and c.shape[1] != 6:
-        raise meshes.MeshError(f"surface.geometry_degree = 2 needs 6-node triangles in "
-                               f"{s.file} (it has 3-node ones); use geometry_degree = 1")
+    msg = mesh_file_keys(s.file, degree, s.refinement, c.shape[1])
+    if msg:
+        raise meshes.MeshError(msg)
     levels = s.refinement
     if degree == 1 and c.shape[1] == 6 and levels == 0:
         c = c[:, :3]
@@ -117,27 +161,19 @@ def _mesh_gen(s, degree):
         remap[used] = np.arange(len(used))
         p, c = p[used], remap[c]
     elif levels:
-        if degree == 2:
-            raise meshes.MeshError("surface.refinement of a mesh file gives flat triangles: "
-                                   "use geometry_degree = 1 with refinement > 0")
         p, c = meshes.refine_linear(p, c, levels)
     return meshes.orient_outward(p, c)
 
 
-_MESH_SIZES: dict = {}
-
-
 def _mesh_size(s):
-    """Vertices and cells of a mesh file (read once, cached), after refinement."""
-    key = (str(s.file), s.refinement)
-    if key not in _MESH_SIZES:
-        from run.surfaces import meshes
-        p, c = meshes.read_msh(s.file)
-        nv, nc = len(np.unique(c[:, :3])), len(c)
-        for _ in range(s.refinement):
-            nv, nc = nv + 3 * nc // 2, 4 * nc
-        _MESH_SIZES[key] = (nv, nc)
-    return _MESH_SIZES[key]
+    """Vertices and cells of a mesh file (its checked copy: run.surfaces.meshes.read_msh),
+    after refinement."""
+    from run.surfaces import meshes
+    p, c = meshes.read_msh(s.file)
+    nv, nc = len(np.unique(c[:, :3])), len(c)
+    for _ in range(s.refinement):
+        nv, nc = nv + 3 * nc // 2, 4 * nc
+    return nv, nc
 
 
 def _closed_kind(name, description, generator, size, **kw):
@@ -148,14 +184,16 @@ def _closed_kind(name, description, generator, size, **kw):
 
 SURFACES = Registry("surface kind")
 SURFACES.register(SurfaceKind("periodic-rectangle", "flat periodic rectangle [0, Lx) x [0, Ly)",
-                              _rect_build, _rect_nodes, _rect_cells, flat=True))
+                              _rect_build, _rect_nodes, _rect_cells, flat=True,
+                              sized_by=_rect_sized_by))
 SURFACES.register(_closed_kind("sphere", "sphere of surface.radius (icosphere)", _sphere_gen,
                                _icosphere_size, own_keys=("radius",)))
 SURFACES.register(_closed_kind("ellipsoid", "ellipsoid with semi-axes surface.axes",
                                _ellipsoid_gen, _icosphere_size, own_keys=("axes",)))
 SURFACES.register(_closed_kind("torus", "ring torus with surface.radii = [R, r]", _torus_gen,
-                               _torus_size, own_keys=("radii",)))
+                               _torus_size, own_keys=("radii",), sized_by=_torus_sized_by))
 # a mesh file is used as it is: its refinements are flat subdivisions, no smoother than it
 SURFACES.register(_closed_kind("mesh", "closed triangle mesh from a gmsh file (surface.file)",
                                _mesh_gen, _mesh_size, own_keys=("file",),
-                               defaults={"refinement": 0}, from_file=True))
+                               defaults={"refinement": 0}, from_file=True,
+                               sized_by=_mesh_sized_by))
