@@ -675,3 +675,156 @@ def test_batch_member_name_under_mpirun(tmp_path):
             before=lambda cwd: sweep(cwd, '[[member]]\nname = "../../x"\n'))
     check(r, 2, ("member name",), out="a/bo", mpi=True, allow_outside=("s.toml",))
     assert not (r.cwd / "a").exists()
+
+
+# --- issue 21: mesh files ---------------------------------------------------------------------
+# surface.file gets the checks a scene file gets (run/surfaces/meshcheck.py, gmsh.py): each case
+# writes a scene s.toml and its mesh m.msh into the working directory. The cases join BAD below
+# (a new name, so test_bad_input's parameters stay as they are) for tests/fault_report.py.
+import meshfiles as mf  # noqa: E402
+import numpy as np  # noqa: E402
+
+MESH_SCENE = ('[surface]\nkind = "mesh"\nfile = "m.msh"\n[field]\nkind = "none"\n[energy]\n'
+              'kappa = 1.0\n[flow]\nmotion = "normal"\n[time]\nt_end = 1e-3\ndt = 1e-4\n'
+              '[output]\nplots = false\nvtk = false\n')
+MESH_FILES = ("s.toml", "m.msh")
+SCENE_MESH = str(ROOT / "run/scenes/mesh_file.toml")
+SCENE_TORUS = str(ROOT / "run/scenes/torus_fo_helfrich.toml")
+SCENE_MCF = str(ROOT / "run/scenes/sphere_mcf.toml")
+
+
+def _mesh(content, mode="w", scene=MESH_SCENE):
+    """Write s.toml (a moving mesh-file scene) and m.msh (``content``; a callable makes it)."""
+    def f(cwd):
+        (cwd / "s.toml").write_text(scene)
+        if callable(content):
+            content(cwd / "m.msh")
+        else:
+            _write("m.msh", content, mode)(cwd)
+    return f
+
+
+def _msh(points, cells, edit=None):
+    text = mf.msh2(points, cells)
+    return text if edit is None else text.replace(*edit)
+
+
+TET = (mf.TET_P, mf.TET_C)
+MESH_BAD = [
+    Case("mesh-file-is-a-folder", ["s.toml"], 2, ('mesh file "m.msh":', "is a folder"),
+         "meshcheck.read_text: fstat", _mesh(lambda p: p.mkdir()), allow_outside=MESH_FILES),
+    Case("mesh-file-dev-zero", ["s.toml"], 2, ('mesh file "/dev/zero":', "not a regular file"),
+         "meshcheck.read_text: fstat", _write("s.toml", MESH_SCENE.replace("m.msh", "/dev/zero")),
+         allow_outside=MESH_FILES),
+    Case("mesh-file-fifo-does-not-hang", ["s.toml"], 2, ('mesh file "m.msh":',
+                                                         "not a regular file"),
+         "meshcheck.read_text: O_NONBLOCK + fstat", _mesh(lambda p: os.mkfifo(p)),
+         allow_outside=MESH_FILES),
+    Case("mesh-file-missing", ["s.toml"], 2, ('mesh file "m.msh":', "cannot be read",
+                                              "No such file"), "meshcheck.read_text",
+         _write("s.toml", MESH_SCENE), allow_outside=MESH_FILES),
+    Case("mesh-file-over-max-mesh-bytes", [SCENE_MESH, "--set", "limits.max_mesh_bytes=1000"], 2,
+         ('mesh file "meshes/capsule.msh":', "77416 bytes", "limits.max_mesh_bytes = 1000"),
+         "meshcheck.read_text: limits.max_mesh_bytes"),
+    Case("mesh-file-binary-gmsh", ["s.toml"], 2, ("a binary gmsh file", "ASCII"),
+         "meshcheck._binary_format", _mesh(b"$MeshFormat\n4.1 1 8\n\x01\x00\x00\x00\n" +
+                                           b"\x00" * 200, "wb"), allow_outside=MESH_FILES),
+    Case("mesh-file-hdf5", ["s.toml"], 2, ("HDF5", "ASCII gmsh"), "meshcheck._binary_format",
+         _mesh(b"\x89HDF\r\n\x1a\n" + b"\x00" * 200, "wb"), allow_outside=MESH_FILES),
+    Case("mesh-file-ascii-stl", ["s.toml"], 2, ("an ASCII STL file", "not a gmsh mesh"),
+         "meshcheck.other_text_format",
+         _mesh("solid s\n facet normal 0 0 1\n  outer loop\n   vertex 0 0 0\n   vertex 1 0 0\n"
+               "   vertex 0 1 0\n  endloop\n endfacet\nendsolid s\n"), allow_outside=MESH_FILES),
+    Case("mesh-file-truncated", ["s.toml"], 2, ("$Nodes", "no $EndNodes", "cut short"),
+         "gmsh.sections", _mesh(_msh(*TET).split("$EndNodes")[0]), allow_outside=MESH_FILES),
+    Case("mesh-file-nan-coordinate", ["s.toml"], 2, ('mesh file "m.msh":', "node 3",
+                                                     "(nan, 1, -1)", "finite"),
+         "meshcheck.check_points", _mesh(_msh(*TET, ("\n3 -1.0 1.0", "\n3 nan 1.0"))),
+         allow_outside=MESH_FILES),
+    Case("mesh-file-two-coordinates", ["s.toml"], 2, ("line 7", "2 coordinates, not three"),
+         "gmsh._nodes2", _mesh(_msh(*TET, ("\n2 1.0 -1.0 -1.0\n", "\n2 1.0 -1.0\n"))),
+         allow_outside=MESH_FILES),
+    Case("mesh-file-missing-node", ["s.toml"], 2, ("element 2 refers to node 99",
+                                                   "$Nodes does not define"),
+         "gmsh.cells_of", _mesh(_msh(*TET, ("2 2 2 1 1 1 4 2", "2 2 2 1 1 1 99 2"))),
+         allow_outside=MESH_FILES),
+    Case("mesh-file-non-integer-index", ["s.toml"], 2, ("line 14", "'4.5' is not an integer"),
+         "gmsh._Section.ints", _mesh(_msh(*TET, ("2 2 2 1 1 1 4 2", "2 2 2 1 1 1 4.5 2"))),
+         allow_outside=MESH_FILES),
+    Case("mesh-file-quadrangles", ["s.toml"], 2, ("4-node quadrangles", "triangles only"),
+         "gmsh.parse: OTHER_SURFACE_ELEMENTS",
+         _mesh(_msh(*TET, ("$Elements\n4\n", "$Elements\n5\n5 3 2 1 1 1 2 3 4\n"))),
+         allow_outside=MESH_FILES),
+    Case("mesh-file-open-surface", ["s.toml"], 2, ("3 edges in one triangle only",
+                                                   "not closed", "the edge from node 2 (1, -1, "
+                                                   "-1) to node 3 (-1, 1, -1)"),
+         "meshcheck._check_closed: boundary edges", _mesh(_msh(mf.TET_P, mf.TET_C[:3])),
+         allow_outside=MESH_FILES),
+    Case("mesh-file-two-spheres", ["s.toml"], 2, ("2 separate closed surfaces", "element 5",
+                                                  "volume constraint"),
+         "meshcheck._check_closed: components", _mesh(_msh(*mf.two_tets())),
+         allow_outside=MESH_FILES),
+    Case("mesh-file-non-manifold-edge", ["s.toml"], 2, ("1 edge in more than two triangles",
+                                                        "node 1 (1, 0, 0) to node 3 (0, 1, 0)"),
+         "meshcheck._check_closed: edge counts", _mesh(_msh(*mf.fin())), allow_outside=MESH_FILES),
+    Case("mesh-file-non-manifold-vertex", ["s.toml"], 2, ("not a manifold at node 1 (1, 1, 1)",
+                                                          "2 separate fans"),
+         "meshcheck._check_closed: fans", _mesh(_msh(*mf.bowtie())), allow_outside=MESH_FILES),
+    Case("mesh-file-flipped-triangle", ["s.toml"], 2, ("not consistently oriented",
+                                                       "element 3 is flipped"),
+         "meshcheck._check_closed: orientation", _mesh(_msh(mf.OCT_P, mf.flipped(mf.OCT_C, 2))),
+         allow_outside=MESH_FILES),
+    Case("mesh-file-duplicate-triangle", ["s.toml"], 2, ("element 3 and element 5 are the same "
+                                                         "triangle",),
+         "meshcheck._check_triangles: duplicates",
+         _mesh(_msh(mf.TET_P, np.vstack([mf.TET_C, mf.TET_C[2][[1, 0, 2]]]))),
+         allow_outside=MESH_FILES),
+    Case("mesh-file-degenerate-triangle", ["s.toml"], 2, ("element 5 is degenerate",
+                                                          "uses a node twice"),
+         "meshcheck._check_triangles: zero area",
+         _mesh(_msh(mf.TET_P, np.vstack([mf.TET_C, [[0, 0, 1]]]))), allow_outside=MESH_FILES),
+    Case("mesh-file-huge-scale", ["s.toml"], 2, ("measures 2e+06", "between 0.002 and 2000"),
+         "meshcheck.check_scale", _mesh(_msh(1e6 * mf.TET_P, mf.TET_C)),
+         allow_outside=MESH_FILES),
+    Case("mesh-file-degenerate-at-t0", ["s.toml"], 2, ("already degenerate at t = 0",
+                                                       "0.405 degrees", "output.min_angle = 1"),
+         "scene.checks._mesh_file: min angle", _mesh(_msh(*mf.sliver_octahedron())),
+         allow_outside=MESH_FILES),
+    Case("mesh-file-curved-and-refined", [SCENE_MESH, "--set", "surface.file=meshes/capsule_p2.msh",
+                                          "--set", "surface.geometry_degree=2", "--set",
+                                          "surface.refinement=1"], 2,
+         ("surface.refinement = 1 with surface.geometry_degree = 2", "geometry_degree = 1"),
+         "registry.mesh_file_keys (was an internal error at the build)"),
+    Case("torus-absurd-radii", [SCENE_TORUS, "--set", "surface.radii=[1000, 0.001]"], 2,
+         ("surface.radii = [1000, 0.001]", "R/r = 1e+06", "limits.max_unknowns"),
+         "registry: SurfaceKind.sized_by (was blamed on surface.refinement)"),
+    Case("displaced-sphere-degenerate-at-t0", [SCENE_MCF, "--set",
+                                               'surface.displacement=["0", "0", "-0.995*z"]',
+                                               "--set", "output.plots=false", "--set",
+                                               "output.vtk=false"], 2,
+         ("already degenerate at t = 0, before any step", "0.331 degrees",
+          "surface.displacement"),
+         "driver.checks.MeshQuality at_start", status="failed", stop="bad-input"),
+]
+BAD = BAD + MESH_BAD     # for tests/fault_report.py's guards (test_bad_input keeps its list)
+
+
+@pytest.mark.parametrize("case", MESH_BAD, ids=[c.id for c in MESH_BAD])
+def test_bad_mesh_file(case, tmp_path):
+    t0 = time.perf_counter()
+    r = run(tmp_path, case.args, before=case.before, timeout=120)
+    check(r, case.code, case.words, case.status, case.stop, allow_outside=case.allow_outside)
+    if case.status is None:
+        # refused from the scene alone: nothing started, nothing written
+        assert not (r.cwd / "out").exists() and time.perf_counter() - t0 < 30
+
+
+@pytest.mark.parametrize("case", [c for c in MESH_BAD if c.id in (
+    "mesh-file-fifo-does-not-hang", "mesh-file-two-spheres", "mesh-file-nan-coordinate",
+    "mesh-file-curved-and-refined", "displaced-sphere-degenerate-at-t0")], ids=lambda c: c.id)
+def test_bad_mesh_file_under_mpirun(case, tmp_path):
+    """Every rank checks the file before MPI starts (or the state at t = 0, collectively):
+    each stops by itself, rank 0 prints the one line, nothing hangs."""
+    r = run(tmp_path, case.args, before=case.before, nproc=2, timeout=120)
+    check(r, case.code, case.words, case.status, case.stop, mpi=True,
+          allow_outside=case.allow_outside)
