@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from run.surfaces.meshcheck import MeshError
+from run.surfaces.meshcheck import ASCII_REQUEST, MeshError, other_text_format
 
 TRIANGLES = {2: 3, 9: 6}
 OTHER_SURFACE_ELEMENTS = {3: "4-node quadrangles", 10: "9-node quadrangles",
@@ -111,6 +111,8 @@ def parse(text: str) -> GmshMesh:
     """The nodes and triangles of a gmsh ASCII file."""
     s = sections(text)
     missing = [n for n in ("MeshFormat", "Nodes", "Elements") if n not in s]
+    if missing and other_text_format(text):
+        raise MeshError(f"is {other_text_format(text)}, not a gmsh mesh; {ASCII_REQUEST}")
     if missing:
         raise MeshError(f"is not a gmsh ASCII mesh: no ${missing[0]} section (a .msh file has "
                         "$MeshFormat, $Nodes and $Elements)")
@@ -158,7 +160,7 @@ def cells_of(mesh: GmshMesh) -> np.ndarray:
     if not found.all():
         k, j = np.argwhere(~found)[0]
         raise MeshError(f"element {int(mesh.elements[k])} refers to node {int(t[k, j])}, which "
-                        f"$Nodes does not define ({int(np.sum(~found))} such references)")
+                        f"$Nodes does not define (references to missing nodes: {int(np.sum(~found))})")
     return order[pos]
 
 

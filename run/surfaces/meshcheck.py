@@ -166,6 +166,12 @@ def other_text_format(text: str) -> str | None:
 
 
 # -- helpers ---------------------------------------------------------------------------------
+def _n(k, word: str) -> str:
+    """'1 edge', '3 edges'."""
+    k = int(k)
+    return f"{k} {word}" if k == 1 else f"{k} {word}s"
+
+
 def _xyz(p) -> str:
     return "(" + ", ".join(f"{float(v):.4g}" for v in p) + ")"
 
@@ -192,7 +198,8 @@ class _Names:
 def _components(n: int, a, b) -> np.ndarray:
     """A label per node of the graph on ``n`` nodes with edges (a[i], b[i]), the same for the
     nodes of one connected component (hooking of roots onto smaller roots, then pointer
-    jumping; O(log n) rounds in practice)."""
+    jumping; O(log n) rounds in practice). Where a root has several smaller neighbours, the
+    assignment keeps one of them: any is a valid hook."""
     parent = np.arange(n)
     a, b = np.asarray(a), np.asarray(b)
     while True:
@@ -201,7 +208,7 @@ def _components(n: int, a, b) -> np.ndarray:
         differ = lo != hi
         if not differ.any():
             return parent
-        np.minimum.at(parent, hi[differ], lo[differ])
+        parent[hi[differ]] = lo[differ]
         while True:
             nxt = parent[parent]
             if np.array_equal(nxt, parent):
@@ -258,7 +265,7 @@ def check_points(points, tags=None) -> np.ndarray:
         i = int(np.argmin(finite))
         tag = int(names.tags[i]) if tags is not None else i
         raise MeshError(f"node {tag} has the coordinates {_xyz(p[i])}; coordinates must be "
-                        f"finite ({int(np.sum(~finite))} nodes are not)")
+                        f"finite (not finite: {_n(np.sum(~finite), 'node')})")
     return p
 
 
@@ -290,8 +297,8 @@ def _check_triangles(p, tri, names):
     if rep.any():
         k = int(np.argmax(rep))
         raise MeshError(f"{names.element(k)} is degenerate: it uses a node twice (nodes "
-                        f"{', '.join(names.node(v) for v in tri[k])}); {int(rep.sum())} "
-                        "triangles do")
+                        f"{', '.join(names.node(v) for v in tri[k])}; in all "
+                        f"{_n(rep.sum(), 'triangle')} with a repeated node)")
     x = p[tri]
     area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
     longest = np.max([np.sum((x[:, (i + 1) % 3] - x[:, i]) ** 2, axis=1) for i in range(3)],
@@ -301,15 +308,16 @@ def _check_triangles(p, tri, names):
         k = int(np.argmax(flat))
         raise MeshError(f"{names.element(k)} is degenerate (zero area: its nodes "
                         f"{', '.join(names.node(v) for v in tri[k])} are on a line); "
-                        f"{int(flat.sum())} triangles are; remove or remesh them")
+                        f"zero-area: {_n(flat.sum(), 'triangle')}; remove or remesh them")
     key = np.sort(tri, axis=1)
-    _, first, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
-    if np.any(counts > 1):
-        k = int(first[np.argmax(counts > 1)])
-        same = np.flatnonzero((key == key[k]).all(axis=1))
+    order = np.lexsort(key.T[::-1])
+    repeat = (key[order[1:]] == key[order[:-1]]).all(axis=1)
+    if repeat.any():
+        k = int(order[np.argmax(repeat)])
+        same = np.sort(np.flatnonzero((key == key[k]).all(axis=1)))
         raise MeshError(f"{names.element(same[0])} and {names.element(same[1])} are the same "
-                        f"triangle (nodes {', '.join(names.node(v) for v in tri[k])}); "
-                        f"{int(np.sum(counts - 1))} triangles are given twice")
+                        f"triangle ({', '.join(names.node(v) for v in tri[k])}; given twice: "
+                        f"{_n(repeat.sum(), 'triangle')})")
 
 
 def _check_closed(p, tri, names):
@@ -320,13 +328,13 @@ def _check_closed(p, tri, names):
     code = lo.astype(np.int64) * n + hi
     order = np.argsort(code, kind="stable")
     uniq, start, counts = np.unique(code[order], return_index=True, return_counts=True)
-    for bad, what in ((counts == 1, "boundary edges (in one triangle only): the surface is "
-                       "not closed"), (counts > 2, "edges in more than two triangles "
+    for bad, what in ((counts == 1, "in one triangle only (boundary edges: the surface is "
+                       "not closed)"), (counts > 2, "in more than two triangles "
                        "(non-manifold: sheets meet along an edge)")):
         if bad.any():
             e = order[start[np.argmax(bad)]]
             hint = _duplicate_nodes_hint(p, names) if counts.min() == 1 else ""
-            raise MeshError(f"has {int(bad.sum())} {what}, e.g. {names.edge(lo[e], hi[e])} "
+            raise MeshError(f"has {_n(bad.sum(), 'edge')} {what}, e.g. {names.edge(lo[e], hi[e])} "
                             f"in {names.element(t[e])}{hint}; gaugeflow needs one closed "
                             "surface")
     # each edge twice: pair its two half-edges
@@ -338,14 +346,14 @@ def _check_closed(p, tri, names):
     cb1 = np.where(hi[h1] == tail[h1], c_tail[h1], c_head[h1])
     cb2 = np.where(hi[h2] == tail[h2], c_tail[h2], c_head[h2])
     fans = _components(3 * len(tri), np.concatenate([ca1, cb1]), np.concatenate([ca2, cb2]))
-    corner_vertex = tri.reshape(-1)
-    pairs = np.unique(np.column_stack([corner_vertex, fans]), axis=0)
-    verts, nfans = np.unique(pairs[:, 0], return_counts=True)
+    corner_vertex = tri.reshape(-1).astype(np.int64)
+    pairs = np.unique(corner_vertex * (3 * len(tri)) + fans)     # (vertex, fan) codes
+    verts, nfans = np.unique(pairs // (3 * len(tri)), return_counts=True)
     if np.any(nfans > 1):
         v = verts[np.argmax(nfans > 1)]
         raise MeshError(f"is not a manifold at {names.node(v)}: {int(nfans.max())} separate "
                         f"fans of triangles meet there (sheets touching at a point; "
-                        f"{int(np.sum(nfans > 1))} such nodes); gaugeflow needs one closed "
+                        f"such nodes: {int(np.sum(nfans > 1))}); gaugeflow needs one closed "
                         "surface")
     # one component: triangles joined across their edges
     comp = _components(len(tri), t[h1], t[h2])
@@ -369,8 +377,8 @@ def _check_closed(p, tri, names):
                  "it)" if len(flipped) else f"{names.element(t[h1[np.argmax(same)]])} and "
                  f"{names.element(t[h2[np.argmax(same)]])} run along "
                  f"{names.edge(tail[e], head[e])} in the same direction")
-        raise MeshError(f"is not consistently oriented: {which}; {int(same.sum())} edges are "
-                        "traversed twice in the same direction (reorient the triangles so "
+        raise MeshError(f"is not consistently oriented: {which}; "
+                        f"{_n(same.sum(), 'edge')} traversed twice in the same direction (reorient the triangles so "
                         "that neighbours agree; a one-sided surface cannot be used)")
 
 
@@ -400,9 +408,11 @@ def _check_mid_nodes(p, c, names):
         raise MeshError(f"{names.element(k[e])}: its mid-edge {names.node(mid[e])} is also a "
                         "vertex of the mesh")
     edge = np.minimum(a, b).astype(np.int64) * len(p) + np.maximum(a, b)
-    pairs = np.unique(np.column_stack([edge, mid]), axis=0)
-    e_of, n_mids = np.unique(pairs[:, 0], return_counts=True)
-    m_of, n_edges = np.unique(pairs[:, 1], return_counts=True)
+    order = np.lexsort((mid, edge))
+    e_s, m_s = edge[order], mid[order]
+    new = np.r_[True, (e_s[1:] != e_s[:-1]) | (m_s[1:] != m_s[:-1])]     # distinct pairs
+    e_of, n_mids = np.unique(e_s[new], return_counts=True)
+    m_of, n_edges = np.unique(m_s[new], return_counts=True)
     if np.any(n_mids > 1) or np.any(n_edges > 1):
         s = int(np.flatnonzero(edge == e_of[np.argmax(n_mids > 1)])[0]) if np.any(n_mids > 1) \
             else int(np.flatnonzero(mid == m_of[np.argmax(n_edges > 1)])[0])
