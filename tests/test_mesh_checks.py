@@ -299,3 +299,14 @@ def test_a_torus_of_absurd_radii_names_its_radii():
     msg = str(e.value)
     assert msg.startswith("surface.radii = [1000, 0.001] (R/r = 1e+06") and \
         "limits.max_unknowns" in msg, msg
+
+
+@pytest.mark.parametrize("edit,words", [
+    (("2 2 2 1 1 1 4 2", "2 2 2 1 1 1 4" + "9" * 30 + " 2"), ("too large a number", "line 14")),
+    (("\n4\n1 1.0 1.0 1.0\n2 1.0 -1.0 -1.0\n3 -1.0 1.0 -1.0\n4 -1.0 -1.0 1.0\n", "\n0\n"),
+     ("has no nodes",)),
+], ids=["huge-number", "no-nodes"])
+def test_numbers_beyond_64_bits_and_no_nodes(edit, words, tmp_path):
+    text = mf.msh2(mf.TET_P, mf.TET_C)
+    assert edit[0] in text
+    refused(tmp_path, text.replace(*edit), *words)

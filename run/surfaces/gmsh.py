@@ -18,6 +18,7 @@ import numpy as np
 from run.surfaces.meshcheck import ASCII_REQUEST, MeshError, other_text_format
 
 TRIANGLES = {2: 3, 9: 6}
+MAX_INT = 10 ** 15                # node and element numbers (and counts) of a file
 OTHER_SURFACE_ELEMENTS = {3: "4-node quadrangles", 10: "9-node quadrangles",
                           16: "8-node quadrangles", 20: "9-node triangles",
                           21: "10-node triangles", 22: "12-node triangles",
@@ -55,10 +56,15 @@ class _Section:
         if count is not None and len(toks) < count:
             raise MeshError(f"line {n} ({what}) has {len(toks)} numbers, expected {count}")
         try:
-            return [int(t) for t in toks], n
+            vals = [int(t) for t in toks]
         except ValueError:
             bad = next(t for t in toks if not _is_int(t))
             raise MeshError(f"line {n} ({what}): {bad!r} is not an integer") from None
+        big = next((v for v in vals if not -MAX_INT < v < MAX_INT), None)
+        if big is not None:
+            raise MeshError(f"line {n} ({what}): {str(big)[:30]} is too large a number "
+                            f"(at most {MAX_INT:.0e})")
+        return vals, n
 
 
 def _is_int(t):
@@ -139,6 +145,8 @@ def parse(text: str) -> GmshMesh:
                         "gmsh: Mesh.RecombineAll = 0, Mesh.ElementOrder = 1 or 2)")
     if not tri:
         raise MeshError("has no triangles (gmsh element types 2 or 9)")
+    if not tags:
+        raise MeshError("has no nodes ($Nodes is empty)")
     if len({len(t) for t in tri}) != 1:
         raise MeshError("mixes 3-node and 6-node triangles")
     tags = np.asarray(tags, dtype=np.int64)
@@ -211,8 +219,8 @@ def _nodes2(sec):
         if len(toks) != 4:
             raise MeshError(f"line {ln}: a node line is 'tag x y z', this one has "
                             f"{len(toks) - 1} coordinates, not three (x, y, z)")
-        if not _is_int(toks[0]):
-            raise MeshError(f"line {ln} (a node): {toks[0]!r} is not an integer")
+        if not _is_int(toks[0]) or not -MAX_INT < int(toks[0]) < MAX_INT:
+            raise MeshError(f"line {ln} (a node): {toks[0][:30]!r} is not a node number")
         tags.append(int(toks[0]))
         xyz.append(_floats(toks[1:], ln, "node coordinates"))
     return tags, xyz
