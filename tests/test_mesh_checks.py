@@ -110,8 +110,8 @@ def test_components_of_a_graph():
 
 # -- the topology -----------------------------------------------------------------------------
 def test_an_open_disc_is_refused_with_its_boundary(tmp_path):
-    refused(tmp_path, mf.msh2(mf.TET_P, mf.TET_C[:3]), "3 edges in one triangle only", "boundary edges", "not closed",
-            "the edge from node", "element")
+    refused(tmp_path, mf.msh2(mf.TET_P, mf.TET_C[:3]), "3 edges in one triangle only",
+            "boundary edges", "not closed", "the edge from node", "element")
 
 
 def test_two_disjoint_spheres_are_refused(tmp_path):

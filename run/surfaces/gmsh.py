@@ -168,7 +168,8 @@ def cells_of(mesh: GmshMesh) -> np.ndarray:
     if not found.all():
         k, j = np.argwhere(~found)[0]
         raise MeshError(f"element {int(mesh.elements[k])} refers to node {int(t[k, j])}, which "
-                        f"$Nodes does not define (references to missing nodes: {int(np.sum(~found))})")
+                        f"$Nodes does not define (references to missing nodes: "
+                        f"{int(np.sum(~found))})")
     return order[pos]
 
 

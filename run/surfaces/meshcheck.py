@@ -334,9 +334,9 @@ def _check_closed(p, tri, names):
         if bad.any():
             e = order[start[np.argmax(bad)]]
             hint = _duplicate_nodes_hint(p, names) if counts.min() == 1 else ""
-            raise MeshError(f"has {_n(bad.sum(), 'edge')} {what}, e.g. {names.edge(lo[e], hi[e])} "
-                            f"in {names.element(t[e])}{hint}; gaugeflow needs one closed "
-                            "surface")
+            raise MeshError(f"has {_n(bad.sum(), 'edge')} {what}, e.g. "
+                            f"{names.edge(lo[e], hi[e])} in {names.element(t[e])}{hint}; "
+                            "gaugeflow needs one closed surface")
     # each edge twice: pair its two half-edges
     h1, h2 = order[0::2], order[1::2]
     # one fan per vertex: corners joined across the edges they share
@@ -377,9 +377,9 @@ def _check_closed(p, tri, names):
                  "it)" if len(flipped) else f"{names.element(t[h1[np.argmax(same)]])} and "
                  f"{names.element(t[h2[np.argmax(same)]])} run along "
                  f"{names.edge(tail[e], head[e])} in the same direction")
-        raise MeshError(f"is not consistently oriented: {which}; "
-                        f"{_n(same.sum(), 'edge')} traversed twice in the same direction (reorient the triangles so "
-                        "that neighbours agree; a one-sided surface cannot be used)")
+        raise MeshError(f"is not consistently oriented: {which}; {_n(same.sum(), 'edge')} "
+                        "traversed twice in the same direction (reorient the triangles so that "
+                        "neighbours agree; a one-sided surface cannot be used)")
 
 
 def _duplicate_nodes_hint(p, names) -> str:
