@@ -751,7 +751,7 @@ MESH_BAD = [
     Case("mesh-file-non-integer-index", ["s.toml"], 2, ("line 14", "'4.5' is not an integer"),
          "gmsh._Section.ints", _mesh(_msh(*TET, ("2 2 2 1 1 1 4 2", "2 2 2 1 1 1 4.5 2"))),
          allow_outside=MESH_FILES),
-    Case("mesh-file-quadrangles", ["s.toml"], 2, ("4-node quadrangles", "triangles only"),
+    Case("mesh-file-quadrangles", ["s.toml"], 2, ("gmsh type 3 (4-node quadrangles)", "triangles only"),
          "gmsh.parse: OTHER_SURFACE_ELEMENTS",
          _mesh(_msh(*TET, ("$Elements\n4\n", "$Elements\n5\n5 3 2 1 1 1 2 3 4\n"))),
          allow_outside=MESH_FILES),

@@ -189,7 +189,7 @@ def test_a_node_defined_twice_is_refused(tmp_path):
 def test_quadrangles_are_refused(tmp_path):
     text = mf.msh2(mf.TET_P, mf.TET_C).replace("$EndElements", "5 3 2 1 1 1 2 3 4\n$EndElements")
     text = text.replace("$Elements\n4\n", "$Elements\n5\n")
-    refused(tmp_path, text, "1 4-node quadrangles", "type 3")
+    refused(tmp_path, text, "1 surface element of gmsh type 3 (4-node quadrangles)")
 
 
 @pytest.mark.parametrize("cut,words", [

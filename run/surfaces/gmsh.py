@@ -140,8 +140,8 @@ def parse(text: str) -> GmshMesh:
         raise MeshError(f"MSH format {version} is not supported (2.2 or 4.1)")
     if other:
         etype, count = next(iter(other.items()))
-        raise MeshError(f"has {count} {OTHER_SURFACE_ELEMENTS[etype]} (gmsh element type "
-                        f"{etype}): gaugeflow uses 3- and 6-node triangles only (types 2 and 9; "
+        raise MeshError(f"has {count} surface element{'s' if count > 1 else ''} of gmsh type "
+                        f"{etype} ({OTHER_SURFACE_ELEMENTS[etype]}): gaugeflow uses 3- and 6-node triangles only (types 2 and 9; "
                         "gmsh: Mesh.RecombineAll = 0, Mesh.ElementOrder = 1 or 2)")
     if not tri:
         raise MeshError("has no triangles (gmsh element types 2 or 9)")

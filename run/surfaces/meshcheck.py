@@ -296,8 +296,8 @@ def _check_triangles(p, tri, names):
     rep = (tri[:, 0] == tri[:, 1]) | (tri[:, 1] == tri[:, 2]) | (tri[:, 0] == tri[:, 2])
     if rep.any():
         k = int(np.argmax(rep))
-        raise MeshError(f"{names.element(k)} is degenerate: it uses a node twice (nodes "
-                        f"{', '.join(names.node(v) for v in tri[k])}; in all "
+        raise MeshError(f"{names.element(k)} is degenerate: it uses a node twice "
+                        f"({', '.join(names.node(v) for v in tri[k])}; in all "
                         f"{_n(rep.sum(), 'triangle')} with a repeated node)")
     x = p[tri]
     area = 0.5 * np.linalg.norm(np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]), axis=1)
