@@ -59,7 +59,9 @@ def _main(ctx, argv):
         if run.folder is not None:
             ctx.out = out
     if ctx.comm.rank == 0:
-        cli.quiet_print(f"gaugeflow: done; results in {out}/")
+        steady = run.record.steady
+        cli.quiet_print(f"gaugeflow: done{'' if steady is None else ': ' + steady.message};"
+                        f" results in {out}/")
     return 0
 
 

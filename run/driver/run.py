@@ -109,6 +109,7 @@ class Run:
                 if self.loop.elapsed is not None:
                     self.wall["time_stepping"] = self.loop.elapsed
             rec.status = "completed"
+            rec.steady = self.loop.steady
         except RunStopped as stop:
             rec.status, rec.stop = "stopped", stop
         except InputError as e:

@@ -7,6 +7,7 @@ import time
 
 from run.driver import checks as checks_mod
 from run.driver.checks import RETRY, Step
+from run.driver.steady import SteadyWatch
 
 BASE_COLUMNS = ["t", "dt", "energy", "dissipation", "rate_predicted", "rate_measured",
                 "rate_predicted_step", "gauge_rate"]
@@ -41,7 +42,8 @@ class TimeLoop:
     ``sync()`` is called at every step boundary (it raises to stop every rank together),
     ``echo`` prints progress, ``warn`` records a warning. ``t``, ``E0``,
     ``energy_rejections`` and ``elapsed`` (the wall time of the stepping, once it is done)
-    tell how far it got."""
+    tell how far it got; ``steady`` is the SteadyState (run.driver.steady) at which a run
+    with time.steady_tol > 0 ended before t_end, else None."""
 
     def __init__(self, scene, problem, stepper, log, snapshots, diagnosis, sync, echo, warn):
         self.scene, self.problem, self.stepper = scene, problem, stepper
@@ -54,6 +56,9 @@ class TimeLoop:
         self.E0 = None
         self.energy_rejections = 0
         self.elapsed: float | None = None
+        self.steady = None
+        self._steady_watch = SteadyWatch(scene.time.steady_tol) \
+            if scene.time.steady_tol > 0 else None
 
     def _row(self, t, dt, E, law, prev, newton, rejected, omin):
         row = {"t": t, "dt": dt, "energy": E["energy"], "dissipation": law["dissipation"],
@@ -173,15 +178,22 @@ class TimeLoop:
             if nsteps == 1:
                 self._unused_options()
             nominal = min(nominal * tm.growth, tm.dt_max)
+            steady = self._steady_watch.see(row, self.E0) if self._steady_watch else None
             if snaps and t >= snaps[0] - eps:
                 self.snapshots.snapshot(snaps.pop(0), E_new["energy"])
+            elif steady is not None:
+                self.snapshots.snapshot(t, E_new["energy"])   # (the final state, as at t_end)
             now = time.perf_counter()
-            if now - last_print >= outp.progress or t >= t_end - eps:
+            if now - last_print >= outp.progress or t >= t_end - eps or steady is not None:
                 last_print = now
                 self.echo(f"  t={t:<10.5g} dt={dt:<9.3g} E={E_new['energy']:<12.6g} "
                           f"dE/dt={row['rate_measured']:<11.4g} pred={law['rate_predicted']:<11.4g}"
                           f" steps={nsteps} newton={c['newton_iterations']} "
                           f"wall={now - t_loop:.1f}s")
+            if steady is not None:
+                self.steady = steady
+                self.echo("  " + steady.message)
+                break
         self.elapsed = time.perf_counter() - t_loop
         self.sync()
         law = self.log.energy_law()

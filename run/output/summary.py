@@ -20,7 +20,9 @@ class RunRecord:
     """What a run is and how it stands: the scene (a run.scene.Scene) and where it came from,
     the number of ranks, the status (running, completed, stopped, failed) and the reason of a
     stop (a RunStopped), wall times (``start``: perf_counter at the start), warnings, the
-    linear solver the run uses."""
+    linear solver the run uses, ``steady`` (run.driver.steady.SteadyState) for a run that
+    completed at its steady state before t_end (time.steady_tol), and ``scheme``: the time
+    scheme PETSc really uses (run.solvers.stepper.TimeStepper.scheme_used)."""
 
     scene: object
     scene_path: str | None = None
@@ -30,6 +32,7 @@ class RunRecord:
     wall: dict = field(default_factory=lambda: {"start": time.perf_counter()})
     warnings: list = field(default_factory=list)
     linear_solver: str | None = None
+    steady: object = None
 
 
 class Summary:
@@ -78,6 +81,10 @@ class Summary:
             s["stop"] = {"kind": r.stop.kind, "message": str(r.stop), "t": r.stop.t}
             if getattr(r.stop, "signal", None):
                 s["stop"]["signal"] = r.stop.signal
+        elif r.steady is not None:
+            # completed before t_end at its steady state (time.steady_tol)
+            s["stop"] = {"kind": "steady", "message": r.steady.message, "t": r.steady.t}
+            s["steady"] = r.steady.as_dict()
         for k in ("unknowns", "dofs", "active_terms", "energy_terms", "compile_time_s",
                   "quadrature_degree", "linear_solver", "counters"):
             if k in c:

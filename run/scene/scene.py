@@ -113,6 +113,7 @@ class TimeSection:
     error_control: str
     rtol: float
     atol: float
+    steady_tol: float
 
 
 @dataclass(frozen=True)
@@ -145,6 +146,7 @@ class LimitsSection:
     max_quadrature_degree: int
     max_snapshots: int
     max_steps: int
+    max_steps_ahead: int
 
 
 @dataclass(frozen=True)

@@ -298,6 +298,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
                              _one_of(["auto", "all", "differential"])),
         "rtol": Key(NUM, 1e-3, "relative local error tolerance of the adaptivity", _positive),
         "atol": Key(NUM, 1e-3, "absolute local error tolerance of the adaptivity", _positive),
+        "steady_tol": Key(NUM, 0.0, "stop at the steady state (summary.json: status "
+                          "completed, stop.kind steady) once the dissipation per unit energy "
+                          "max(|dE/dt| measured, |dE/dt| predicted) / max(|E|, |E(0)|), a rate "
+                          "in 1/time, has stayed below this at every accepted step of the "
+                          "latest half of the run [t/2, t], at least 10 steps "
+                          "(run/driver/steady.py); 0: off, the run goes to t_end",
+                          _nonneg),
     },
     "discretization": {
         "degree": Key(int, 1, "Lagrange degree of u, q, mu", _degree),
@@ -357,6 +364,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "max_snapshots": Key(int, 1000, "most snapshot times in output.times (each writes "
                              "a .vtu file)", _count(1, 10 ** 7)),
         "max_steps": Key(int, 10_000_000, "most time steps of one run", _count(1, 10 ** 12)),
+        "max_steps_ahead": Key(int, 100, "adaptive steps: stop as stagnated when the mean step "
+                               "of the last 2000, not growing and below time.dt_max / 10, "
+                               "puts t_end more than this many times the steps taken so far "
+                               "away (run/driver/stagnation.py); 0: never", _count(0, 10 ** 12)),
     },
     "terms": {},  # free-form: [terms.NAME] coefficients of registered energy terms
     "petsc": {},  # free-form: options set under the solver's prefix (e.g. snes_rtol = 1e-8)
