@@ -45,9 +45,10 @@ def start_petsc(prog: str, petsc_args: list[str]):
 def _main(ctx, argv):
     ours, petsc = split_petsc_args(argv, OUR_OPTIONS)
     args = parser().parse_args(ours)
+    from run.outdir import out_argument
+    out = out_argument(args.out, Path("results") / Path(args.scene).stem)
     from run import scene as scene_mod
     sc = scene_mod.load(args.scene, args.overrides)     # all checks before PETSc starts
-    out = Path(args.out) if args.out else Path("results") / Path(args.scene).stem
     start_petsc("gaugeflow", petsc)
     from mpi4py import MPI
     from run.driver.run import Run

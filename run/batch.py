@@ -155,7 +155,8 @@ def _main(ctx, argv):
     sweep = Path(a.sweep)
     scene_path, common, members = load_sweep(sweep)
     scenes = check_members(sweep, scene_path, common, members, a.overrides)
-    out = Path(a.out) if a.out else Path("results") / sweep.stem
+    from run.outdir import out_argument
+    out = out_argument(a.out, Path("results") / sweep.stem)
     from run.__main__ import start_petsc
     start_petsc("gaugeflow-batch", petsc)
     from mpi4py import MPI

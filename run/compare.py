@@ -1,6 +1,9 @@
 """python3 -m run.compare RUN_DIR ... [--out DIR]: one energy plot for several runs (like the
 paper's fig:experiment, top right) and a table of the energy at the snapshot times, final
-displacement ranges and wall times, printed and written to DIR/compare.md."""
+displacement ranges and wall times, printed and written to DIR/energies.png and
+DIR/compare.md (DIR: results/compare unless given). DIR may not be a run's folder, a batch's
+folder (its own energies.png) or one of the compared runs, and an empty --out is refused
+(run.outdir.check_compare_out, out_argument)."""
 from __future__ import annotations
 
 import json
@@ -29,7 +32,7 @@ def label(s):
     """The model of a recorded run: the gauge of a consistent pair, else gauge/time
     derivative (from the scene summary.json records, read as a run.scene.Scene)."""
     from run.scene import Scene
-    sc = Scene.from_tables(s["scene"])
+    sc = Scene.recorded(s["scene"])
     f = sc.flow
     return f.gauge if sc.consistent else f"{f.gauge}/{f.time_derivative}"
 
@@ -58,13 +61,16 @@ def _main(ctx, argv):
     from run.process import cli
     ap = cli.ArgumentParser(prog="python3 -m run.compare")
     ap.add_argument("runs", nargs="+", help="run output folders")
-    ap.add_argument("--out", default=".", help="where energies.png and compare.md go")
+    ap.add_argument("--out", default=None, help="where energies.png and compare.md go "
+                    "(default results/compare; not a run's or a batch's folder)")
     a = ap.parse_args(argv)
     from mpi4py import MPI
     from run import outdir
     from run.output import plots
+    out = outdir.out_argument(a.out, Path("results") / "compare")
     runs = [load(Path(r)) for r in a.runs]
-    out = outdir.prepare(Path(a.out), MPI.COMM_SELF, overwrite=True, patterns=())
+    outdir.check_compare_out(out, a.runs)
+    out = outdir.prepare(out, MPI.COMM_SELF, overwrite=True, patterns=())
     ctx.out = out
     plots.energy_plot(out / "energies.png", {label(s): e for s, e in runs},
                       title="energy along the flow")

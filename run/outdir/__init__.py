@@ -4,5 +4,6 @@ happens when the disk fills up or the folder disappears while a run writes into 
 Used by every entry point (run, batch, bench, compare) and by the writers of run.output;
 standard library only.
 """
-from run.outdir.folder import (BATCH_FILES, RUN_FILES, AppendLog, OutputFailure,  # noqa: F401
-                               OutputFolder, atomic_text, atomic_write, check_path, prepare)
+from run.outdir.folder import (BATCH_FILES, RUN_FILES, AppendLog,  # noqa: F401
+                               OutputFailure, OutputFolder, atomic_text, atomic_write,
+                               check_compare_out, check_path, out_argument, prepare)

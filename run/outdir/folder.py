@@ -101,6 +101,34 @@ def check_path(path: Path, overwrite: bool, patterns=RUN_FILES, what: str = "--o
     return remove
 
 
+def out_argument(value: str | None, default: Path, what: str = "--out") -> Path:
+    """The folder an entry point was given (``value``), or ``default`` if none was: an empty
+    or blank value is refused (a shell variable that expanded to nothing must not become
+    the default folder, or the working directory, without a word)."""
+    if value is None:
+        return Path(default)
+    if not value.strip():
+        raise InputError(f"{what} is empty ({value!r}); give the folder to write into, or "
+                         f"leave {what} out for the default {default}")
+    return Path(value)
+
+
+def check_compare_out(path: Path, runs) -> None:
+    """run.compare's folder must not be a run's or a batch's own (their energy.png and
+    energies.png, summary.json are theirs) nor one of the compared runs."""
+    path = Path(path)
+    if not path.is_dir():
+        return
+    if _is_run_folder(path) or any(path.resolve() == Path(r).resolve() for r in runs):
+        raise InputError(f"--out {path} is a run folder (it holds summary.json or energy.csv): "
+                         "run.compare does not write into a run's files; choose another "
+                         "folder, e.g. --out results/compare")
+    if any((path / f).exists() for f in ("batch.csv", "batch.md")):
+        raise InputError(f"--out {path} is a batch folder (batch.md, its own energies.png): "
+                         "run.compare does not write over a batch's files; choose another "
+                         "folder, e.g. --out results/compare")
+
+
 def prepare(path, comm, overwrite: bool, patterns=RUN_FILES, what: str = "--out",
             subruns: bool = False) -> Path:
     """Check and create the folder (collective: rank 0 looks, every rank raises the same

@@ -192,6 +192,22 @@ class Scene:
         terms = tuple(TermRequest(n, tuple(c.items())) for n, c in tables.get("terms", {}).items())
         return cls(**sections, terms=terms, petsc=tuple(tables.get("petsc", {}).items()))
 
+    @classmethod
+    def recorded(cls, tables: dict) -> "Scene":
+        """From the tables a summary.json recorded (``as_dict``): keys that a later gaugeflow
+        added (e.g. time.steady_tol) take the schema's default, so that older runs can still
+        be read (run.compare); keys the schema no longer has are dropped."""
+        from run.scene.schema import SCHEMA
+        full = {}
+        for name, keys in SCHEMA.items():
+            given = tables.get(name) or {}
+            if name in ("terms", "petsc"):
+                full[name] = dict(given)
+                continue
+            full[name] = {k: key.default for k, key in keys.items()}
+            full[name].update({k: v for k, v in given.items() if k in keys})
+        return cls.from_tables(full)
+
     def as_dict(self) -> dict:
         """The scene as TOML-like tables (lists, not tuples): what summary.json records and
         what validates again to this Scene."""
