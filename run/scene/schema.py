@@ -347,7 +347,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "progress": Key(NUM, 2.0, "seconds between progress lines (0: every step)", _nonneg),
         "tangle_tol": Key(NUM, 1e-3, "stop when the oriented area ratio det(dX/dY) falls to "
                           "this value (1e-3: cells compressed 1000:1; 0: only at an actual "
-                          "fold)", _nonneg),
+                          "fold); below 1, the ratio of an undeformed cell",
+                          lambda v: None if 0 <= v < 1 else
+                          "must be in [0, 1): det(dX/dY) is 1 for an undeformed cell, so a "
+                          "value of 1 or more stops every run at t = 0"),
         "min_angle": Key(NUM, 1.0, "closed moving surfaces: stop when the smallest angle of "
                          "the deformed mesh falls below this many degrees (0: never)",
                          lambda v: None if 0 <= v < 60 else "must be in [0, 60) degrees"),
