@@ -163,6 +163,11 @@ class Run:
                                    tm.dt_min, tm.dt_max, matrix_free=sc.matrix_free,
                                    error_control=sc.error_control, linear=linear, reuse=reuse,
                                    petsc_table=sc.petsc_options)
+        used = self.record.scheme = self.stepper.scheme_used
+        if not used["as_scene"]:
+            order = f" of order {used['order']}" if used["order"] else ""
+            self._warn(f"the PETSc options override time.scheme = \"{sc.time.scheme}\": PETSc "
+                       f"steps with TS type {used['ts_type']}{order} (summary.json: scheme)")
         self.snapshots = snapshots_for(sc, p, self.folder, self.on_snapshot)
         diagnosis = Diagnosis(sc.flow, sc.consistent, self.log.rows)
         self.loop = TimeLoop(sc, p, self.stepper, self.log, self.snapshots, diagnosis,

@@ -33,6 +33,7 @@ class RunRecord:
     warnings: list = field(default_factory=list)
     linear_solver: str | None = None
     steady: object = None
+    scheme: dict | None = None
 
 
 class Summary:
@@ -85,6 +86,8 @@ class Summary:
             # completed before t_end at its steady state (time.steady_tol)
             s["stop"] = {"kind": "steady", "message": r.steady.message, "t": r.steady.t}
             s["steady"] = r.steady.as_dict()
+        if r.scheme is not None:
+            s["scheme"] = dict(r.scheme)
         for k in ("unknowns", "dofs", "active_terms", "energy_terms", "compile_time_s",
                   "quadrature_degree", "linear_solver", "counters"):
             if k in c:

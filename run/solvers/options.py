@@ -63,3 +63,61 @@ def stepper_options(problem, scheme, adaptive: bool, dt_min: float, dt_max: floa
     defaults["ts_adapt_dt_min"] = dt_min
     defaults["ts_adapt_dt_max"] = dt_max
     return defaults, persistent
+
+
+#: TS options whose effect gaugeflow decides itself -- the time loop calls TSStep (not
+#: TSSolve), sets every step's size and lands on the snapshots and t_end
+#: (run.driver.timeloop), and the tolerances and step bounds come from the scene -- so that
+#: given under the prefix they would change nothing, or only half of what they say: refused,
+#: with what to set instead
+_LOOP = "gaugeflow's time loop steps the TS itself"
+OVERRIDDEN = {
+    "ts_max_time": f"{_LOOP} to time.t_end: set time.t_end",
+    "ts_max_steps": f"{_LOOP}: set limits.max_steps",
+    "ts_exact_final_time": f"{_LOOP} and lands exactly on every snapshot and on time.t_end",
+    "ts_init_time": f"{_LOOP} from t = 0",
+    "ts_dt": f"{_LOOP} and sets its steps: set time.dt",
+    "ts_rtol": "the tolerances are the scene's (per block, time.error_control): set time.rtol",
+    "ts_atol": "the tolerances are the scene's (per block, time.error_control): set time.atol",
+    "ts_adapt_dt_min": "the run's own step check reads time.dt_min: set time.dt_min",
+    "ts_adapt_dt_max": f"{_LOOP} and caps every step at time.dt_max: set time.dt_max",
+}
+#: ... and for a linearly implicit scheme (its SNES convergence test is the scheme)
+OVERRIDDEN_LINEARLY_IMPLICIT = {
+    "snes_convergence_test": "the linearly implicit scheme sets its own test (its fixed "
+                             "iteration count): use time.scheme = \"euler\" or \"bdf2\" for "
+                             "Newton to convergence",
+}
+
+
+def overridden_option(prefix: str, petsc_table: dict, scheme) -> str | None:
+    """The one line for the first option the user gave (command line or the scene's [petsc]
+    table) that gaugeflow overrides (OVERRIDDEN), or None."""
+    given = {k[len(prefix):]: f"-{k}" for k in petsc_options.command_line_options()
+             if k.startswith(prefix)}
+    given.update({k: f"[petsc] {k}" for k in petsc_table if k not in given})
+    table = dict(OVERRIDDEN, **(OVERRIDDEN_LINEARLY_IMPLICIT if scheme.iterations else {}))
+    for name, where in given.items():
+        if name in table:
+            return (f"{where} would have no effect: {table[name]} "
+                    "(run/solvers/options.py, OVERRIDDEN)")
+    return None
+
+
+def scheme_used(ts, prefix: str, scene_scheme) -> dict:
+    """What PETSc really steps with after TSSetFromOptions (the scene's time.scheme, or a
+    -gf_ts_type / -gf_ts_bdf_order override): summary.json's ``scheme``. Call while the
+    options are in the database (TSBDF's order is read from it: petsc4py has no getter;
+    PETSc's default order is 2)."""
+    from petsc4py import PETSc
+    kind = ts.getType()
+    order = {"beuler": 1, "cn": 2, "theta": 1}.get(kind)
+    if kind == PETSc.TS.Type.BDF:
+        order = PETSc.Options().getInt(prefix + "ts_bdf_order", 2)
+    used = {"ts_type": kind, "order": order,
+            "adapt": PETSc.Options().getString(prefix + "ts_adapt_type", "basic"),
+            "scene_scheme": scene_scheme.name}
+    expected = (scene_scheme.options.get("ts_type"), scene_scheme.options.get("ts_bdf_order",
+                                                                              order))
+    used["as_scene"] = (kind, order) == expected
+    return used

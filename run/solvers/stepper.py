@@ -28,7 +28,7 @@ from run.process import signals
 from run.process.errors import InputError, RunStopped
 from run.solvers.jacobian import RankOne, Refresh, reuse_interval
 from run.solvers.linear import DIFFERENTIAL
-from run.solvers.options import stepper_options
+from run.solvers.options import overridden_option, scheme_used, stepper_options
 from run.solvers import woodbury
 
 
@@ -68,6 +68,9 @@ class TimeStepper:
             None if p.dQ_cols is p.dQ_forms else [compat.compile_form(a) for a in p.dQ_cols]) \
             if p.constraints and not self.matrix_free else None
         self.woodbury = None
+        refused = overridden_option(self.prefix, self.petsc_table, scheme)
+        if refused:
+            raise InputError(refused)
         defaults, persistent = stepper_options(
             p, scheme, adaptive, dt_min, dt_max, linear, self.matrix_free,
             plain_lu=self.reuse == 1 and self.rank_one is None, petsc_table=self.petsc_table)
@@ -108,6 +111,8 @@ class TimeStepper:
                     and ksp.getPC().getType() in ("lu", "cholesky")):
                 self.woodbury = woodbury.wrap(ksp, self.rank_one)
             ts.setUp()
+            #: what PETSc steps with (summary.json's scheme; a -gf_ts_type override shows here)
+            self.scheme_used = scheme_used(ts, self.prefix, scheme)
             self._start_up_scheme(ts, adaptive)
         except PETSc.Error as e:
             self.release_options()
