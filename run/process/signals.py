@@ -5,7 +5,14 @@ SIGUSR1/SIGUSR2 (schedulers' warning before a time limit).
 The entry points call ``install()``. What a signal does depends on the phase of the run:
 
 * ``setup`` (parsing, mesh, form compilation): there is nothing to keep yet, so the handler
-  raises ``Interrupted`` at once and the run ends with summary.json saying ``stopped``.
+  ends the compiler FFCx may be running (run.process.children: it would go on and hold the
+  run's stdout) and raises ``Interrupted`` at once; the run ends with summary.json saying
+  ``stopped``. Where an exception raised by the handler would not propagate -- the signal
+  landed in a weakref callback or ``__del__``, such as importlib's module-lock callback
+  ``cb``, whose exception Python prints as "Exception ignored ... Traceback" and drops (seen
+  under load on Debian 13) -- the handler records the signal and raises it ``DEFER`` s later
+  from a SIGALRM, once that callback has returned (recording it alone let the set-up run
+  on into the stepping: commit 25eee13).
 * ``stepping``: the handler only records the signal and calls the registered callbacks (rank 0
   writes summary.json as ``stopped`` at once, because ``mpirun`` sends SIGKILL about a second
   after SIGTERM). The stepper then fails the nonlinear solve in progress on every rank alike,
@@ -56,12 +63,41 @@ class _State:
 _S = _State()
 
 
+#: where an exception does not propagate: a weakref callback (importlib's module-lock ``cb``)
+#: and finalizers; the names of the frame's code
+SWALLOWING = ("cb", "__del__", "_remove", "_remove_dead_weakref")
+DEFER = 0.01
+
+
+def _swallowed(frame) -> bool:
+    return frame is not None and frame.f_code.co_name in SWALLOWING
+
+
+def _raise_setup(signum, frame):
+    """Set-up: end the compiler children, raise Interrupted -- or, where it would be
+    swallowed, raise it DEFER s later (SIGALRM)."""
+    if _swallowed(frame):
+        signal.signal(signal.SIGALRM, _deferred)
+        signal.setitimer(signal.ITIMER_REAL, DEFER)
+        return
+    from run.process import children
+    children.stop_children()
+    raise Interrupted(signum)
+
+
+def _deferred(_signum, frame):
+    """SIGALRM: the set-up signal that landed where it would have been swallowed."""
+    if _S.first is not None and _S.mode == "setup":
+        _raise_setup(_S.first, frame)
+
+
 def _handler(signum, frame):
     _S.count += 1
     if _S.first is None:
         _S.first = signum
     if _S.mode == "setup":
-        raise Interrupted(signum)
+        _raise_setup(signum, frame)
+        return
     if _S.mode == "stepping":
         for cb in list(_S.callbacks):
             try:
@@ -84,12 +120,14 @@ def install():
         signal.signal(s, _handler)
     # a closed stdout (``python3 -m run ... | head``) is an EPIPE write error that the echo
     # handles, as in any Python program, not a signal that PETSc turns into an abort
+    _S.previous[signal.SIGALRM] = signal.getsignal(signal.SIGALRM)
     _S.previous[signal.SIGPIPE] = signal.getsignal(signal.SIGPIPE)
     signal.signal(signal.SIGPIPE, signal.SIG_IGN)
     _S.installed = True
 
 
 def uninstall():
+    signal.setitimer(signal.ITIMER_REAL, 0)
     for s, h in _S.previous.items():
         # a handler installed from C (PETSc's) reads back as None: the default then
         signal.signal(s, h if h is not None else signal.SIG_DFL)
