@@ -163,12 +163,66 @@ def finite_or_nan(x):
     return x if x is not None and math.isfinite(x) else math.nan
 
 
+#: the two views of a closed surface in field.png: (elevation, azimuth) in degrees, the second
+#: looking from the opposite direction, so that every point of the surface faces one of them
+#: (two antipodal defects on a sphere are both seen)
+VIEWS = (("front", 30.0, -60.0), ("back", -30.0, 120.0))
+
+
+def _direction(elev: float, azim: float) -> np.ndarray:
+    el, az = np.radians(elev), np.radians(azim)
+    return np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+
+
+def _surface_panel(ax, s, v, norm, cmap, sub, box, elev, azim, field: bool):
+    """One view of one state: the surface coloured by ``v``, the arrows at the nodes ``sub``
+    that face the viewer, and the defects on its side (each defect is drawn in the view it
+    faces most, so in exactly one of the two)."""
+    X, tris = s["X"], s["tris"]
+    coll = ax.plot_trisurf(X[:, 0], X[:, 1], X[:, 2], triangles=tris, linewidth=0.0,
+                           antialiased=False, shade=False)
+    coll.set_facecolor(cmap(norm(v[tris].mean(axis=1))))
+    ax.view_init(elev=elev, azim=azim)
+    # matplotlib does not sort depth between a surface and arrows: draw only what faces
+    # the viewer, lifted slightly off the surface, on top of it (its own depth order put
+    # the surface over a defect at the bottom of the back view)
+    ax.computed_zorder = False
+    view = _direction(elev, azim)
+    span = np.ptp(X, axis=0).max()
+    front = sub[s["normal"][sub] @ view > 0.15]
+    lift = 0.015 * span
+    glyphs = s["view"].glyphs if field else None
+    if glyphs is not None:
+        q = glyphs[front]
+        L = 0.07 * span / max(float(np.max(np.linalg.norm(glyphs, axis=1))), 1e-12)
+        P = X[front] + lift * s["normal"][front] - 0.5 * L * q
+        ax.quiver(*P.T, *(L * q).T, color="k", linewidth=0.7, zorder=2,
+                  arrow_length_ratio=0.0 if s["view"].headless else 0.35)
+    shown = 0
+    for d in s.get("defects", []):
+        p = np.array([d["x"], d["y"], d["z"]])
+        nrm = p - X.mean(axis=0)
+        if nrm @ view > 0 or (nrm @ view == 0 and elev > 0):
+            p = p + 2 * lift * nrm / max(np.linalg.norm(nrm), 1e-12)
+            ax.scatter([p[0]], [p[1]], [p[2]], s=45, depthshade=False, zorder=3,
+                       color="red" if d["charge"] > 0 else "blue")
+            shown += 1
+    c, r = box
+    ax.set_xlim(c[0] - r, c[0] + r)
+    ax.set_ylim(c[1] - r, c[1] + r)
+    ax.set_zlim(c[2] - r, c[2] + r)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_axis_off()
+    return shown
+
+
 def surface_plot(path, states: list[dict], title: str = "", max_panels: int = 4,
                  arrows: int = 250):
-    """One 3D panel per snapshot (at most ``max_panels``, spread over the run): the deformed
-    surface coloured by |q| (by the mean curvature H without a field), the field drawn as
-    arrows on a subset of the nodes (the same nodes in every panel), defects marked (+ red,
-    - blue)."""
+    """Two 3D panels per snapshot (at most ``max_panels`` snapshots, spread over the run),
+    the surface seen from the front and from the back (VIEWS): the deformed surface coloured
+    by |q| (by the mean curvature H without a field), the field drawn as arrows on a subset
+    of the nodes (the same nodes in every panel), defects marked (+ red, - blue), each in
+    the view it faces."""
     if not states:
         return
     from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the 3d projection)
@@ -177,7 +231,7 @@ def surface_plot(path, states: list[dict], title: str = "", max_panels: int = 4,
         pick = np.unique(np.linspace(0, len(states) - 1, max_panels).round().astype(int))
         states = [states[i] for i in pick]
     n = len(states)
-    fig = plt.figure(figsize=(3.6 * n + 1.0, 4.0))
+    fig = plt.figure(figsize=(3.6 * n + 1.0, 7.6))
     field = "view" in states[0]
     label = states[0]["view"].label if field else "mean curvature H"
     vals = [s["view"].colour if field else s["H"] for s in states]
@@ -190,46 +244,16 @@ def surface_plot(path, states: list[dict], title: str = "", max_panels: int = 4,
     X0 = states[0]["X"]
     rng = np.random.default_rng(0)
     sub = rng.choice(len(X0), size=min(arrows, len(X0)), replace=False)
-    for k, (s, v) in enumerate(zip(states, vals)):
-        ax = fig.add_subplot(1, n, k + 1, projection="3d")
-        X, tris = s["X"], s["tris"]
-        face = norm(v[tris].mean(axis=1))
-        coll = ax.plot_trisurf(X[:, 0], X[:, 1], X[:, 2], triangles=tris, linewidth=0.0,
-                               antialiased=False, shade=False)
-        coll.set_facecolor(cmap(face))
-        # matplotlib does not sort depth between a surface and arrows: draw only what faces
-        # the viewer, lifted slightly off the surface
-        el, az = np.radians(ax.elev), np.radians(ax.azim)
-        view = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-        span = np.ptp(X, axis=0).max()
-        front = sub[s["normal"][sub] @ view > 0.15]
-        lift = 0.015 * span
-        glyphs = s["view"].glyphs if field else None
-        headless = field and s["view"].headless
-        if glyphs is not None:
-            q = glyphs[front]
-            L = 0.07 * span / max(float(np.max(np.linalg.norm(glyphs, axis=1))), 1e-12)
-            P = X[front] + lift * s["normal"][front] - 0.5 * L * q
-            ax.quiver(*P.T, *(L * q).T, color="k", linewidth=0.7,
-                      arrow_length_ratio=0.0 if headless else 0.35)
-            for d in s.get("defects", []):
-                p = np.array([d["x"], d["y"], d["z"]])
-                nrm = p - X.mean(axis=0)
-                if nrm @ view > 0:
-                    p = p + 2 * lift * nrm / max(np.linalg.norm(nrm), 1e-12)
-                    ax.scatter([p[0]], [p[1]], [p[2]], s=45, depthshade=False,
-                               color="red" if d["charge"] > 0 else "blue")
-        c = X0.mean(axis=0)        # the same box in every panel: the motion shows
-        r = 0.55 * max(np.ptp(st["X"], axis=0).max() for st in states)
-        ax.set_xlim(c[0] - r, c[0] + r)
-        ax.set_ylim(c[1] - r, c[1] + r)
-        ax.set_zlim(c[2] - r, c[2] + r)
-        ax.set_box_aspect((1, 1, 1))
-        ax.set_axis_off()
-        nd = len(s.get("defects", []))
-        ax.set_title(f"t = {s['t']:.4g}" + (f", {nd} defects" if "defects" in s else ""),
-                     fontsize=9)
-    fig.subplots_adjust(left=0.0, right=0.9, bottom=0.0, top=0.88, wspace=0.0)
+    # the same box in every panel: the motion shows
+    box = (X0.mean(axis=0), 0.55 * max(np.ptp(st["X"], axis=0).max() for st in states))
+    for row, (side, elev, azim) in enumerate(VIEWS):
+        for k, (s, v) in enumerate(zip(states, vals)):
+            ax = fig.add_subplot(len(VIEWS), n, row * n + k + 1, projection="3d")
+            shown = _surface_panel(ax, s, v, norm, cmap, sub, box, elev, azim, field)
+            nd = len(s.get("defects", []))
+            ax.set_title(f"{side}, t = {s['t']:.4g}"
+                         + (f", {shown} of {nd} defects" if "defects" in s else ""), fontsize=9)
+    fig.subplots_adjust(left=0.0, right=0.9, bottom=0.0, top=0.92, wspace=0.0, hspace=0.05)
     sm = cm.ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=fig.axes, shrink=0.6, label=label)
     if title:
