@@ -258,7 +258,70 @@ BAD = [
          module="run.bench", out=None, allow_outside=()),
     Case("compare-not-a-run", ["."], 2, ("not a finished gaugeflow run folder",),
          "compare.load", module="run.compare", out=None),
+    # --- issue 21: misc (steady stop, stagnation, --out, tangle_tol, overridden TS options) ---
+    Case("steady-tol-negative", [SCENE1, "--set", "time.steady_tol=-1e-6"] + FAST, 2,
+         ("time.steady_tol = -1e-06", "non-negative"), "schema: time.steady_tol _nonneg"),
+    Case("steady-tol-a-string", [SCENE1, "--set", "time.steady_tol=small"] + FAST, 2,
+         ("time.steady_tol", "must be a number"), "scene checks: type of time.steady_tol"),
+    Case("steady-tol-infinite", [SCENE1, "--set", "time.steady_tol=inf"] + FAST, 2,
+         ("time.steady_tol", "finite"), "schema: time.steady_tol _nonneg"),
+    Case("max-steps-ahead-negative", [SCENE1, "--set", "limits.max_steps_ahead=-1"] + FAST, 2,
+         ("limits.max_steps_ahead = -1", "integer in [0"), "schema: limits.max_steps_ahead"),
+    Case("tangle-tol-one", [SCENE1, "--set", "output.tangle_tol=1"] + FAST, 2,
+         ("output.tangle_tol", "[0, 1)", "every run at t = 0"), "schema: output.tangle_tol"),
+    Case("tangle-tol-huge", [SCENE1, "--set", "output.tangle_tol=1e3"] + FAST, 2,
+         ("output.tangle_tol = 1000", "[0, 1)"), "schema: output.tangle_tol"),
+    Case("out-empty-run", [SCENE1, "--out", ""] + FAST, 2, ("--out is empty", "default"),
+         "outdir.out_argument (run)", out=None),
+    Case("out-blank-batch", ["s.toml", "--out", "  "], 2, ("--out is empty",),
+         "outdir.out_argument (run.batch)", lambda cwd: sweep(cwd, '[[member]]\nname = "a"\n'),
+         module="run.batch", out=None, allow_outside=("s.toml",)),
+    Case("out-empty-compare", ["some-run", "--out", ""], 2, ("--out is empty",
+                                                              "results/compare"),
+         "outdir.out_argument (run.compare)", module="run.compare", out=None),
+    Case("compare-out-is-a-batch-folder", ["r", "--out", "b"], 2,
+         ("--out b is a batch folder", "energies.png"), "outdir.check_compare_out",
+         lambda cwd: _finished_run(cwd / "r", cwd / "b"), module="run.compare", out=None,
+         allow_outside=("summary.json", "energy.csv", "batch.md", "energies.png")),
+    Case("compare-out-is-a-run-folder", ["r", "--out", "r"], 2,
+         ("--out r is a run folder",), "outdir.check_compare_out",
+         lambda cwd: _finished_run(cwd / "r"), module="run.compare", out=None,
+         allow_outside=("summary.json", "energy.csv")),
+    Case("petsc-ts-max-time", [SCENE1, "-gf_ts_max_time", "5"] + FAST, 2,
+         ("-gf_ts_max_time would have no effect", "set time.t_end"),
+         "options.overridden_option (stepper)", status="failed", stop="bad-input"),
+    Case("petsc-ts-max-steps", [SCENE1, "-gf_ts_max_steps", "3"] + FAST, 2,
+         ("-gf_ts_max_steps", "limits.max_steps"), "options.overridden_option (stepper)",
+         status="failed", stop="bad-input"),
+    Case("petsc-table-ts-dt", [SCENE1, "--set", "petsc.ts_dt=0.1"] + FAST, 2,
+         ("[petsc] ts_dt", "set time.dt"), "options.overridden_option ([petsc] table)",
+         status="failed", stop="bad-input"),
+    Case("petsc-ts-rtol", [SCENE1, "-gf_ts_rtol", "1e-8"] + FAST, 2,
+         ("-gf_ts_rtol", "set time.rtol"), "options.overridden_option (stepper)",
+         status="failed", stop="bad-input"),
+    Case("petsc-ts-adapt-dt-max", [SCENE1, "-gf_ts_adapt_dt_max", "0.1"] + FAST, 2,
+         ("-gf_ts_adapt_dt_max", "set time.dt_max"), "options.overridden_option (stepper)",
+         status="failed", stop="bad-input"),
+    Case("petsc-ts-exact-final-time", [SCENE1, "-gf_ts_exact_final_time", "matchstep"] + FAST,
+         2, ("-gf_ts_exact_final_time", "lands exactly"), "options.overridden_option (stepper)",
+         status="failed", stop="bad-input"),
+    Case("petsc-convergence-test-linear-scheme", [SCENE1, "--set", "time.scheme=linear-euler",
+                                                 "-gf_snes_convergence_test", "skip"] + FAST,
+         2, ("-gf_snes_convergence_test", "linearly implicit"),
+         "options.OVERRIDDEN_LINEARLY_IMPLICIT (stepper)", status="failed", stop="bad-input"),
 ]
+
+
+def _finished_run(d: Path, batch: Path | None = None):
+    """A finished run in ``d`` (the real entry point), and a batch-like folder ``batch``
+    holding its own batch.md and energies.png."""
+    p = subprocess.run([PY, "-m", "run", SCENE1, "--out", str(d)] + FAST, cwd=d.parent,
+                       env=env(), capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    if batch is not None:
+        batch.mkdir()
+        (batch / "batch.md").write_text("old")
+        (batch / "energies.png").write_text("old")
 
 
 @pytest.mark.parametrize("case", BAD, ids=[c.id for c in BAD])
@@ -675,3 +738,108 @@ def test_batch_member_name_under_mpirun(tmp_path):
             before=lambda cwd: sweep(cwd, '[[member]]\nname = "../../x"\n'))
     check(r, 2, ("member name",), out="a/bo", mpi=True, allow_outside=("s.toml",))
     assert not (r.cwd / "a").exists()
+
+
+# --- issue 21: misc (steady stop, stagnation, compare, TS scheme, compiler on SIGTERM) ---
+def test_steady_stop_ends_a_run_with_a_huge_t_end(tmp_path):
+    r = run(tmp_path, [SCENE1, "--set", "surface.cells=[4,40]", "--set", "time.t_end=1e9",
+                       "--set", "time.steady_tol=1e-6", "--set", "output.vtk=false",
+                       "--set", "output.plots=false"])
+    check(r, 0, status="completed")
+    s, rows = r.summary(), r.rows()
+    assert s["stop"]["kind"] == "steady" and "steady state at t=" in r.out
+    assert s["steady"]["t"] == s["stop"]["t"] == s["final"]["t"] == float(rows[-1]["t"]) < 100
+    assert s["steady"]["rate"] < 1e-6 and len(rows) < 1000
+    assert s["snapshots"][-1]["t"] == s["final"]["t"]
+
+
+def test_stagnating_steps_stop_with_the_cause(tmp_path):
+    """BDF5 at rtol = atol = 1e-12 measuring the algebraic mu ("all"): steps of 1e-7 - 1e-5
+    that would take ~4e6 steps to t_end; stopped after two blocks of 2000, saying to measure
+    u and q only."""
+    r = run(tmp_path, [str(ROOT / "run/scenes/flat_qtensor_1d.toml"), "--set",
+                       "surface.cells=[4,40]", "--set", "time.scheme=bdf5", "--set",
+                       "time.rtol=1e-12", "--set", "time.atol=1e-12", "--set",
+                       "time.error_control=all", "--set", "output.vtk=false", "--set",
+                       "output.plots=false"], timeout=600)
+    check(r, 3, ("steps stagnate", "not growing", "time.error_control = \"differential\""),
+          "stopped", "stagnated")
+    s, rows = r.summary(), r.rows()
+    assert len(rows) == 4000 and s["final"]["t"] == float(rows[-1]["t"]) == s["stop"]["t"]
+
+
+def test_a_ts_type_override_is_said_and_recorded(tmp_path):
+    r = run(tmp_path, [SCENE1, "-gf_ts_type", "bdf", "-gf_ts_bdf_order", "3"] + FAST)
+    check(r, 0, status="completed")
+    assert "override time.scheme = \"euler\"" in r.err and "bdf of order 3" in r.err
+    s = r.summary()
+    assert s["scheme"] == {"ts_type": "bdf", "order": 3, "adapt": "basic",
+                           "scene_scheme": "euler", "as_scene": False}
+    assert any("override time.scheme" in w for w in s["warnings"])
+    r = run(tmp_path / "b", [SCENE1, "--set", "time.scheme=bdf4"] + FAST)
+    check(r, 0, status="completed")
+    assert r.summary()["scheme"]["order"] == 4 and r.summary()["scheme"]["as_scene"]
+
+
+def test_compare_writes_to_its_own_default_folder_not_over_a_run(tmp_path):
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    _finished_run(cwd / "r1")
+    before = {p: p.stat().st_mtime_ns for p in (cwd / "r1").iterdir()}
+    r = run(tmp_path, ["r1"], module="run.compare", out=None)
+    check(r, 0, out="results/compare", allow_outside=("summary.json", "energy.csv"))
+    assert {p.name for p in cwd.iterdir()} == {"r1", "results"}
+    assert {p.name for p in (cwd / "results" / "compare").iterdir()} == {"energies.png",
+                                                                          "compare.md"}
+    assert {p: p.stat().st_mtime_ns for p in (cwd / "r1").iterdir()} == before
+
+
+def _descendants(pid):
+    out = subprocess.run(["ps", "-e", "-o", "pid=,ppid=,comm="], capture_output=True,
+                         text=True).stdout.split("\n")
+    rows = [line.split(None, 2) for line in out if line.strip()]
+    found, front = [], [pid]
+    while front:
+        parent = front.pop()
+        for r in rows:
+            if int(r[1]) == parent:
+                found.append((int(r[0]), r[2]))
+                front.append(int(r[0]))
+    return found
+
+
+def _zombie_or_gone(pid):
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat[stat.rfind(")") + 2:][:1] == "Z"
+
+
+def test_sigterm_during_compilation_ends_the_compiler(tmp_path):
+    """The C compiler FFCx runs (gcc's driver and cc1) ended with the run, which then frees
+    its stdout at once: before, cc1 went on to the end of the compilation holding it."""
+    cache = tmp_path / "jit"
+    # P2 with a degree-16 rule: kernels whose cc1 runs for seconds
+    p, cwd = start(tmp_path, [SCENE2, "--set", "surface.cells=[4,4]", "--set",
+                              "discretization.degree=2", "--set",
+                              "discretization.quadrature_degree=16"] + FAST[2:],
+                   extra_env={"GAUGEFLOW_JIT_CACHE": str(cache)})
+    t0, seen, compilers = time.time(), {}, []
+    while not compilers and time.time() - t0 < 180 and p.poll() is None:
+        now = time.time()
+        for pid, name in _descendants(p.pid):
+            if name.startswith("cc1"):
+                seen.setdefault(pid, now)
+        # a compilation that has run for 3 s: one of the long ones (6-30 s), whose cc1
+        # held the run's stdout for the rest of it
+        compilers = [pid for pid, t in seen.items() if now - t > 3.0
+                     and not _zombie_or_gone(pid)]
+        time.sleep(0.01)
+    assert compilers, "no long compilation was caught running"
+    p.send_signal(signal.SIGTERM)
+    t1 = time.time()
+    r = finish(p, cwd, timeout=120)
+    assert time.time() - t1 < 1.0, time.time() - t1     # (0.1-0.3 s; before: 1.6-25 s)
+    check(r, 143, ("SIGTERM", "during set-up"), "stopped", "signal")
+    assert all(_zombie_or_gone(pid) for pid in compilers)

@@ -152,4 +152,5 @@ def test_bdf5_at_1e_12_completes_with_auto_and_stagnates_with_all(tmp_path):
         raise AssertionError("not stopped")
     except RunStopped as stop:
         assert stop.kind == "stagnated", stop
-    assert len(r.log.rows) <= 2 * BLOCK + 1
+    assert len(r.log.rows) == 2 * BLOCK          # (t = 0 and the steps before the last)
+    assert r.stop.t == r.log.rows[-1]["t"]

@@ -82,7 +82,8 @@ class Stagnation(StateCheck):
                       "near-singular state): loosen time.rtol/atol, try time.scheme = "
                       "\"euler\" or \"bdf2\", look at the last snapshot, or set "
                       "limits.max_steps_ahead = 0 if the run really needs these steps")
+        # (at the last accepted step: the step just taken is sound but is not kept)
         return RunStopped(
             "stagnated",
-            f"the steps stagnate at t={step.t_new:.6g} (time.rtol = {tm.rtol:g}, time.atol = "
-            f"{tm.atol:g}): {what}; {advice}", step.t_new)
+            f"the steps stagnate at t={step.t:.6g} (time.rtol = {tm.rtol:g}, time.atol = "
+            f"{tm.atol:g}): {what}; {advice}", step.t)
