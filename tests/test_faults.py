@@ -817,29 +817,23 @@ def _zombie_or_gone(pid):
 
 
 def test_sigterm_during_compilation_ends_the_compiler(tmp_path):
-    """The C compiler FFCx runs (gcc's driver and cc1) ended with the run, which then frees
-    its stdout at once: before, cc1 went on to the end of the compilation holding it."""
-    cache = tmp_path / "jit"
-    # P2 with a degree-16 rule: kernels whose cc1 runs for seconds
-    p, cwd = start(tmp_path, [SCENE2, "--set", "surface.cells=[4,4]", "--set",
-                              "discretization.degree=2", "--set",
-                              "discretization.quadrature_degree=16"] + FAST[2:],
-                   extra_env={"GAUGEFLOW_JIT_CACHE": str(cache)})
-    t0, seen, compilers = time.time(), {}, []
-    while not compilers and time.time() - t0 < 180 and p.poll() is None:
-        now = time.time()
-        for pid, name in _descendants(p.pid):
-            if name.startswith("cc1"):
-                seen.setdefault(pid, now)
-        # a compilation that has run for 3 s: one of the long ones (6-30 s), whose cc1
-        # held the run's stdout for the rest of it
-        compilers = [pid for pid, t in seen.items() if now - t > 3.0
-                     and not _zombie_or_gone(pid)]
+    """The C compiler the JIT runs is ended with the run, which then frees its stdout at
+    once. The compiler here is a wrapper (CC, which distutils reads) that first sleeps for a
+    minute, a stand-in for the curved surfaces' kernels (minutes of cc1): before, Python killed
+    only its direct child and the grandchild went on holding the run's stdout and stderr."""
+    cc = tmp_path / "slow-cc"
+    cc.write_text('#!/bin/sh\nsleep 60\nexec cc "$@"\n')
+    cc.chmod(0o755)
+    p, cwd = start(tmp_path, [SCENE1] + FAST, extra_env={
+        "GAUGEFLOW_JIT_CACHE": str(tmp_path / "jit"), "CC": str(cc)})
+    t0, compilers = time.time(), []
+    while not compilers and time.time() - t0 < 120 and p.poll() is None:
+        compilers = [pid for pid, name in _descendants(p.pid) if name.startswith("sleep")]
         time.sleep(0.01)
-    assert compilers, "no long compilation was caught running"
+    assert compilers, "no compilation was caught running"
     p.send_signal(signal.SIGTERM)
     t1 = time.time()
     r = finish(p, cwd, timeout=120)
-    assert time.time() - t1 < 1.0, time.time() - t1     # (0.1-0.3 s; before: 1.6-25 s)
+    assert time.time() - t1 < 5, time.time() - t1     # (0.1 s; before: the minute's rest)
     check(r, 143, ("SIGTERM", "during set-up"), "stopped", "signal")
     assert all(_zombie_or_gone(pid) for pid in compilers)
