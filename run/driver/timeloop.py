@@ -191,8 +191,7 @@ class TimeLoop:
                           f" steps={nsteps} newton={c['newton_iterations']} "
                           f"wall={now - t_loop:.1f}s")
             if steady is not None:
-                self.steady = steady
-                self.echo("  " + steady.message)
+                self.steady = steady      # (the entry point's last line says it)
                 break
         self.elapsed = time.perf_counter() - t_loop
         self.sync()
