@@ -50,7 +50,8 @@ class Stagnation(StateCheck):
         self.at_floor = self.at_floor + 1 if step.dt < FLOOR * tm.dt_min else 0
         if self.at_floor >= FLOOR_STEPS:
             return self._stop(step, f"the last {self.at_floor} steps stayed below "
-                              f"{FLOOR:g} x time.dt_min = {FLOOR * tm.dt_min:.3g}")
+                              f"{FLOOR:g} x time.dt_min = {FLOOR * tm.dt_min:.3g}",
+                              "lower time.dt_min if the run really needs these steps")
         if self.n % BLOCK or not self.ahead:
             return None
         t0, wall0 = self.block_start
@@ -68,20 +69,20 @@ class Stagnation(StateCheck):
                           f"(mean step {pace:.3g}, {tm.dt_max / pace:.2g}x below time.dt_max, "
                           f"not growing), and at this pace t_end = {tm.t_end:g} is "
                           f"{ahead:.2g} steps (~{hours:.2g} h) away, more than "
-                          f"limits.max_steps_ahead = {self.ahead} x the {self.n} taken")
+                          f"limits.max_steps_ahead = {self.ahead} x the {self.n} taken",
+                          "set limits.max_steps_ahead = 0 if the run really needs these steps")
 
-    def _stop(self, step, what: str) -> RunStopped:
+    def _stop(self, step, what: str, escape: str) -> RunStopped:
         tm = self.tm
         if self.error_control == "all":
             advice = ("with time.error_control = \"all\" the estimate includes the algebraic "
                       "mu, whose error at these tolerances is Newton's, not the scheme's: use "
                       "time.error_control = \"differential\" (\"auto\" does below "
-                      "atol = 1e-10), or looser time.rtol/atol")
+                      f"atol = 1e-10), or looser time.rtol/atol; {escape}")
         else:
             advice = ("the error estimate does not shrink with the step (solver noise or a "
                       "near-singular state): loosen time.rtol/atol, try time.scheme = "
-                      "\"euler\" or \"bdf2\", look at the last snapshot, or set "
-                      "limits.max_steps_ahead = 0 if the run really needs these steps")
+                      f"\"euler\" or \"bdf2\", look at the last snapshot; {escape}")
         # (at the last accepted step: the step just taken is sound but is not kept)
         return RunStopped(
             "stagnated",
