@@ -49,9 +49,10 @@ def start_petsc(prog: str, petsc_args: list[str]):
 def _main(ctx, argv, prog=None, description=None):
     ours, petsc = split_petsc_args(argv, OUR_OPTIONS)
     args = (parser() if prog is None else parser(prog, description)).parse_args(ours)
+    from run.outdir import out_argument
+    out = out_argument(args.out, Path("results") / Path(args.scene).stem)
     from run import scene as scene_mod
     sc = scene_mod.load(args.scene, args.overrides)     # all checks before PETSc starts
-    out = Path(args.out) if args.out else Path("results") / Path(args.scene).stem
     start_petsc("gaugeflow", petsc)
     from mpi4py import MPI
     from run.driver.run import Run
@@ -63,7 +64,9 @@ def _main(ctx, argv, prog=None, description=None):
         if run.folder is not None:
             ctx.out = out
     if ctx.comm.rank == 0:
-        cli.quiet_print(f"gaugeflow: done; results in {out}/")
+        steady = run.record.steady
+        cli.quiet_print(f"gaugeflow: done{'' if steady is None else ': ' + steady.message};"
+                        f" results in {out}/")
     return 0
 
 

@@ -298,6 +298,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
                              _one_of(["auto", "all", "differential"])),
         "rtol": Key(NUM, 1e-3, "relative local error tolerance of the adaptivity", _positive),
         "atol": Key(NUM, 1e-3, "absolute local error tolerance of the adaptivity", _positive),
+        "steady_tol": Key(NUM, 0.0, "stop at the steady state (summary.json: status "
+                          "completed, stop.kind steady) once the dissipation per unit energy "
+                          "max(|dE/dt| measured, |dE/dt| predicted) / max(|E|, |E(0)|), a rate "
+                          "in 1/time, has stayed below this at every accepted step of the "
+                          "latest half of the run [t/2, t], at least 10 steps "
+                          "(run/driver/steady.py); 0: off, the run goes to t_end",
+                          _nonneg),
     },
     "discretization": {
         "degree": Key(int, 1, "Lagrange degree of u, q, mu", _degree),
@@ -340,7 +347,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "progress": Key(NUM, 2.0, "seconds between progress lines (0: every step)", _nonneg),
         "tangle_tol": Key(NUM, 1e-3, "stop when the oriented area ratio det(dX/dY) falls to "
                           "this value (1e-3: cells compressed 1000:1; 0: only at an actual "
-                          "fold)", _nonneg),
+                          "fold); below 1, the ratio of an undeformed cell",
+                          lambda v: None if 0 <= v < 1 else
+                          "must be in [0, 1): det(dX/dY) is 1 for an undeformed cell, so a "
+                          "value of 1 or more stops every run at t = 0"),
         "min_angle": Key(NUM, 1.0, "closed moving surfaces: stop when the smallest angle of "
                          "the deformed mesh falls below this many degrees (0: never)",
                          lambda v: None if 0 <= v < 60 else "must be in [0, 60) degrees"),
@@ -360,6 +370,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         # a mesh file is read on every rank before anything starts: ~1M nodes in 64 MB
         "max_mesh_bytes": Key(int, 64 << 20, "largest mesh file (surface.file) in bytes",
                               _count(1, 1 << 40)),
+        "max_steps_ahead": Key(int, 100, "adaptive steps: stop as stagnated when the mean step "
+                               "of the last 2000, not growing and below time.dt_max / 10, "
+                               "puts t_end more than this many times the steps taken so far "
+                               "away (run/driver/stagnation.py); 0: never", _count(0, 10 ** 12)),
     },
     "terms": {},  # free-form: [terms.NAME] coefficients of registered energy terms
     "petsc": {},  # free-form: options set under the solver's prefix (e.g. snes_rtol = 1e-8)
