@@ -19,7 +19,8 @@ from mpi4py import MPI
 
 from run import outdir
 from run.driver.checks import Diagnosis
-from run.driver.stopping import Synchronizer, output_stop, signal_stop
+from run.driver.restart import STOPS as CHECKPOINT_STOPS, Checkpoints
+from run.driver.stopping import Clock, Synchronizer, output_stop, signal_stop
 from run.driver.timeloop import TimeLoop, columns
 from run.output.energy_log import EnergyLog
 from run.output.pictures import Pictures
@@ -54,7 +55,9 @@ class Run:
     called on every rank at each snapshot."""
 
     def __init__(self, scene, out_dir: Path, comm=MPI.COMM_WORLD, echo=print,
-                 scene_path: str | None = None, overwrite: bool = False):
+                 scene_path: str | None = None, overwrite: bool = False, restart=None):
+        """``restart``: (header, arrays) of the checkpoint.npz in ``out_dir`` to continue
+        from (run.output.checkpoint.read, checked against the scene by the caller)."""
         self.scene, self.out, self.comm = scene, Path(out_dir), comm
         self.rank = comm.rank
         self.echo = _quiet_echo(echo) if self.rank == 0 else (lambda *a, **k: None)
@@ -66,6 +69,12 @@ class Run:
         self.summary: dict | None = None
         self.problem = self.log = self.stepper = self.snapshots = self.loop = None
         self.phase = "setup"
+        self.ckpts = Checkpoints(self, restart)
+        self.restarts = list(restart[0].get("restarts", [])) + [
+            {"t": restart[0]["t"], "steps": restart[0]["steps"], "ranks": comm.size}] \
+            if restart else []
+        if restart:
+            self.record.warnings.extend(restart[0].get("warnings", []))
 
     # -- how it stands ------------------------------------------------------------------------
     @property
@@ -91,7 +100,8 @@ class Run:
     # -- the run ----------------------------------------------------------------------------
     def execute(self):
         rec = self.record
-        path = outdir.prepare(self.out, self.comm, self.overwrite)
+        path = self.out if self.ckpts.restart else \
+            outdir.prepare(self.out, self.comm, self.overwrite)
         self.folder = outdir.OutputFolder(path, self.rank)
         self.summary_writer = Summary(rec, self.folder, self.rank)
         watchdog = Watchdog(path) if self.rank == 0 else None
@@ -104,11 +114,14 @@ class Run:
             signals.on_signal(self._signal_now)
             self.phase = "stepping"
             try:
-                self.loop.run()
+                restart = self.ckpts.restart
+                self.loop.run(resume=restart[0]["loop"] if restart else None,
+                              checkpoint=self.ckpts.write)
             finally:
                 if self.loop.elapsed is not None:
                     self.wall["time_stepping"] = self.loop.elapsed
             rec.status = "completed"
+            self.ckpts.write()     # (a finished run can be continued to a later t_end)
         except RunStopped as stop:
             rec.status, rec.stop = "stopped", stop
         except InputError as e:
@@ -144,7 +157,12 @@ class Run:
         self.problem = p = build_problem(sc, self.comm)
         self.wall["build_and_compile"] = time.perf_counter() - t0
         self.wall["form_compilation"] = p.compile_time
-        set_initial_state(p, sc)
+        ck = self.ckpts
+        ck.prepare(p)
+        if ck.restart:
+            ck.restore_problem(p)
+        else:
+            set_initial_state(p, sc)
         info = p.describe()
         self.echo(f"gaugeflow: {self._headline(p)}, P{p.degree}, {info['dofs']} dofs, "
                   f"{self.comm.size} rank(s)")
@@ -152,7 +170,8 @@ class Run:
         for a in info["active_terms"]:
             self.echo("  term: " + a)
         self.echo(f"  forms compiled in {p.compile_time:.2f} s")
-        self.log = EnergyLog(self.folder, columns(p))
+        self.log = EnergyLog(self.folder, columns(p),
+                             resume=ck.energy_rows(columns(p)) if ck.restart else None)
         tm = sc.time
         linear = LINEAR[resolve_linear(sc, p)]
         self.record.linear_solver = linear.name
@@ -162,10 +181,18 @@ class Run:
                                    tm.dt_min, tm.dt_max, matrix_free=sc.matrix_free,
                                    error_control=sc.error_control, linear=linear, reuse=reuse,
                                    petsc_table=sc.petsc_options)
+        self.stepper.checkpointing = ck.enabled or ck.restart is not None
+        if ck.restart:
+            ck.restore_stepper(self.stepper)
         self.snapshots = snapshots_for(sc, p, self.folder, self.on_snapshot)
+        if ck.restart:
+            ck.restore_snapshots(self.snapshots)
         diagnosis = Diagnosis(sc.flow, sc.consistent, self.log.rows)
+        o = sc.output
+        clock = Clock(tm.limit, o.checkpoint_every if ck.enabled else 0,
+                      o.checkpoint_minutes if ck.enabled else 0.0)
         self.loop = TimeLoop(sc, p, self.stepper, self.log, self.snapshots, diagnosis,
-                             Synchronizer(self.comm, self.folder, self.log), self.echo,
+                             Synchronizer(self.comm, self.folder, self.log, clock), self.echo,
                              self._warn)
         self.summary_writer.follow(self.log, self.snapshots)
         self._collect()
@@ -233,6 +260,8 @@ class Run:
                 self.snapshots.pvd.clear()   # the snapshot files went with the folder
         last = None
         if self.phase == "stepping" and rec.stop is not None and self.last_row is not None:
+            if rec.stop.kind in CHECKPOINT_STOPS and not self.comm.bcast(lost, root=0):
+                self.ckpts.write(rewind=True)
             self.stepper.restore()
             # the last state is already on disk if it was the last snapshot (rank 0 knows;
             # every rank must take the same decision, since gathering is collective)
@@ -241,6 +270,8 @@ class Run:
                 last = self.snapshots.gather(self.last_row["t"], self.last_row["energy"])
         if self.phase != "broken" and self.problem is not None:
             self._collect()
+        rec.checkpoints = self.ckpts.summary() if self.rank == 0 else None
+        rec.restarts = self.restarts
         if rec.stop is not None and rec.stop.kind == "output-error":
             rec.stop = output_stop(rec.stop, self.comm, folder, self.log, lost)
         if self.rank == 0:

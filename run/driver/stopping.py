@@ -4,6 +4,8 @@ and the one line of a run stopped by its output (``output_stop``). The final wri
 what was computed are the run's (run.driver.run)."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from mpi4py import MPI
 
@@ -26,21 +28,53 @@ def signal_stop(signum, t: float | None, stepping: bool) -> RunStopped:
     return stop
 
 
+class Clock:
+    """Rank 0's wall clock for the run: the time limit (time.limit minutes of stepping) and
+    when a checkpoint is due (output.checkpoint_every steps, output.checkpoint_minutes)."""
+
+    def __init__(self, limit_min: float, every_steps: int, every_min: float):
+        self.start = self.last = time.monotonic()
+        self.limit = 60.0 * limit_min
+        self.every_steps, self.every_s = every_steps, 60.0 * every_min
+        self.steps = 0
+
+    def time_up(self) -> bool:
+        return self.limit > 0 and time.monotonic() - self.start >= self.limit
+
+    def due(self) -> bool:
+        return ((self.every_steps > 0 and self.steps >= self.every_steps)
+                or (self.every_s > 0 and time.monotonic() - self.last >= self.every_s))
+
+    def written(self):
+        self.last, self.steps = time.monotonic(), 0
+
+
+def time_limit_stop(limit_min: float, t: float | None) -> RunStopped:
+    return RunStopped("time-limit", f"the wall-clock limit time.limit = {limit_min:g} min was "
+                      f"reached at t={t:.6g}; every accepted step is in energy.csv and the "
+                      "checkpoint is written: continue with python3 -m run --restart "
+                      "OUT", t)
+
+
 class Synchronizer:
     """The per-step collective of a run: ``comm``, its OutputFolder ``folder`` and EnergyLog
-    ``log`` (whose writes rank 0 checks)."""
+    ``log`` (whose writes rank 0 checks), the ``clock`` (None: no limit, no checkpoints)."""
 
-    def __init__(self, comm, folder, log):
-        self.comm, self.folder, self.log = comm, folder, log
+    def __init__(self, comm, folder, log, clock: Clock | None = None):
+        self.comm, self.folder, self.log, self.clock = comm, folder, log, clock
 
-    def __call__(self):
-        """A signal on any rank, or a failed write on rank 0, stops every rank here, together
-        (raises the RunStopped)."""
+    def __call__(self) -> bool:
+        """A signal on any rank, a failed write on rank 0 or rank 0's time limit stops every
+        rank here, together (raises the RunStopped); returns whether a checkpoint is due
+        (the same on every rank)."""
         rank0 = self.comm.rank == 0
         if rank0:
             self.log.check()
         failed = rank0 and self.folder.failure is not None
-        flags = np.array([signals.requested() or 0, int(failed)], dtype=np.int64)
+        ck = self.clock
+        up = int(rank0 and ck is not None and ck.time_up())
+        due = int(rank0 and ck is not None and ck.due())
+        flags = np.array([signals.requested() or 0, int(failed), up, due], dtype=np.int64)
         if self.comm.size > 1:
             self.comm.Allreduce(MPI.IN_PLACE, flags, op=MPI.MAX)
         sig, failed = int(flags[0]), int(flags[1])
@@ -53,6 +87,9 @@ class Synchronizer:
             msg = self.comm.bcast(self.folder.failure.describe() if rank0 else None, root=0)
             t = last["t"] if last else 0.0
             raise RunStopped("output-error", f"{msg} at t={t:.6g}", t)
+        if flags[2]:
+            raise time_limit_stop(ck.limit / 60.0 if ck else 0.0, last["t"] if last else 0.0)
+        return bool(flags[3])
 
 
 def output_stop(stop: RunStopped, comm, folder, log, lost: bool) -> RunStopped:

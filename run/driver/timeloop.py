@@ -4,6 +4,7 @@ snapshots, landing exactly on their times."""
 from __future__ import annotations
 
 import time
+from dataclasses import asdict, dataclass, field
 
 from run.driver import checks as checks_mod
 from run.driver.checks import RETRY, Step
@@ -31,6 +32,27 @@ def landing_step(dt_try: float, remaining: float) -> float:
     if remaining < 2 * dt_try:
         return remaining / 2
     return dt_try
+
+
+@dataclass
+class LoopState:
+    """The time loop's own state at a step boundary (what a checkpoint holds of it): t, the
+    prescribed step (``nominal``, without adaptivity), the steps taken, the stepper's
+    counters at the last row, the snapshot times still to come, E0, the steps undone by
+    the energy control and limits.max_steps's count."""
+
+    t: float = 0.0
+    nominal: float = 0.0
+    nsteps: int = 0
+    prev_newton: int = 0
+    prev_rej: int = 0
+    snaps: list = field(default_factory=list)
+    E0: float | None = None
+    energy_rejections: int = 0
+    max_steps_count: int = 0
+
+    def header(self) -> dict:
+        return asdict(self)
 
 
 class TimeLoop:
@@ -121,23 +143,36 @@ class TimeLoop:
                 return verdict
         return None
 
-    def run(self):
-        """Step to t_end (raises the RunStopped of a check, a signal or a failed write)."""
+    def run(self, resume: dict | None = None, checkpoint=None):
+        """Step to t_end (raises the RunStopped of a check, a signal or a failed write).
+        ``resume``: a LoopState's header to continue from (a restart); ``checkpoint()``
+        writes a checkpoint at the boundary marked last (called when one is due)."""
         sc, p, st = self.scene, self.problem, self.stepper
         tm, outp = sc.time, sc.output
         t_end, eps = tm.t_end, self.eps
-        snaps = sorted(set(float(x) for x in outp.times))
         ts = st.ts
-        self._start(snaps)
+        maxsteps = next((c for c in self.state_checks if isinstance(c, checks_mod.MaxSteps)),
+                        None)
+        if resume is None:
+            snaps = sorted(set(float(x) for x in outp.times))
+            self._start(snaps)
+            ls = LoopState(nominal=tm.dt, snaps=snaps, E0=self.E0)  # nominal: the
+            # prescribed step when adaptivity is off
+        else:
+            ls = LoopState(**resume)
+            self.E0, self.energy_rejections, self.t = ls.E0, ls.energy_rejections, ls.t
+            if maxsteps is not None:
+                maxsteps.n = ls.max_steps_count
+        self.state = ls
+        st.mark()
         t_loop = time.perf_counter()
         last_print = -1e9
-        nsteps = 0
-        prev_newton = prev_rej = 0
-        nominal = tm.dt  # the prescribed step when adaptivity is off
-        t = 0.0
-        while t < t_end - eps:
-            self.sync()
-            dt_try = ts.getTimeStep() if tm.adaptive else nominal
+        snaps = ls.snaps
+        while ls.t < t_end - eps:
+            t = ls.t
+            if self.sync() and checkpoint is not None:
+                checkpoint()
+            dt_try = ts.getTimeStep() if tm.adaptive else ls.nominal
             dt_try = min(dt_try, tm.dt_max)
             target = snaps[0] if snaps else t_end
             dt_try = landing_step(dt_try, target - t)
@@ -149,6 +184,8 @@ class TimeLoop:
                 raise self.diagnosis.failed_step(reason, t, ts.getTimeStep(),
                                                  st.tangled_iterates > folded_before)
             step = self._check_step(t, target)
+            if maxsteps is not None:
+                ls.max_steps_count = maxsteps.n
             dt = step.dt
             E_new = p.energies()
             verdict = self._energy_verdict(E_new["energy"], dt, t)
@@ -156,31 +193,37 @@ class TimeLoop:
                 ts.rollBack()
                 st.restore()
                 self.energy_rejections += 1
-                nominal = dt / 2
+                ls.energy_rejections = self.energy_rejections
+                ls.nominal = dt / 2
                 ts.setTimeStep(dt / 2)
+                st.mark()
                 continue
             if verdict is not None:
                 raise verdict
             c = st.counters()
             law = p.energy_law()
             row = self._row(step.t_new, dt, E_new, law, self.log.last,
-                            c["newton_iterations"] - prev_newton,
-                            c["rejected_steps"] - prev_rej, step.orientation[0])
-            prev_newton, prev_rej = c["newton_iterations"], c["rejected_steps"]
+                            c["newton_iterations"] - ls.prev_newton,
+                            c["rejected_steps"] - ls.prev_rej, step.orientation[0])
+            ls.prev_newton, ls.prev_rej = c["newton_iterations"], c["rejected_steps"]
             self._accept(row)
-            t = self.t = step.t_new
-            nsteps += 1
-            if nsteps == 1:
+            t = ls.t = self.t = step.t_new
+            ls.nsteps += 1
+            if ls.nsteps == 1:
                 self._unused_options()
-            nominal = min(nominal * tm.growth, tm.dt_max)
+            ls.nominal = min(ls.nominal * tm.growth, tm.dt_max)
             if snaps and t >= snaps[0] - eps:
                 self.snapshots.snapshot(snaps.pop(0), E_new["energy"])
+            st.mark()
+            clock = getattr(self.sync, "clock", None)
+            if clock is not None:
+                clock.steps += 1
             now = time.perf_counter()
             if now - last_print >= outp.progress or t >= t_end - eps:
                 last_print = now
                 self.echo(f"  t={t:<10.5g} dt={dt:<9.3g} E={E_new['energy']:<12.6g} "
                           f"dE/dt={row['rate_measured']:<11.4g} pred={law['rate_predicted']:<11.4g}"
-                          f" steps={nsteps} newton={c['newton_iterations']} "
+                          f" steps={ls.nsteps} newton={c['newton_iterations']} "
                           f"wall={now - t_loop:.1f}s")
         self.elapsed = time.perf_counter() - t_loop
         self.sync()

@@ -25,7 +25,7 @@ from run.process.errors import InputError
 
 #: what one run writes into its folder (removed by --overwrite, nothing else is)
 RUN_FILES = ("summary.json", "energy.csv", "surface.pvd", "surface_*.vtu", "energy.png",
-             "field.png", "defects.csv", "crash*.log", ".*.tmp")
+             "field.png", "defects.csv", "checkpoint.npz", "crash*.log", ".*.tmp")
 #: what a batch writes next to its member folders
 BATCH_FILES = ("batch.csv", "batch.md", "energies.png", "crash*.log", ".*.tmp")
 
@@ -251,14 +251,22 @@ class AppendLog:
     cannot be written completely (a full disk) is cut off again, so the file always ends with
     a whole line, and nothing more is written to it."""
 
-    def __init__(self, folder: OutputFolder, name: str):
+    def __init__(self, folder: OutputFolder, name: str, keep: int | None = None):
+        """``keep``: continue the file after its first ``keep`` bytes (a restart; what
+        follows them is cut off), instead of starting it empty."""
         self.folder = folder
         self.path = folder.path / name
         self.fd = None
         self.size = 0
         if folder.rank == 0:
             try:
-                self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+                if keep is None:
+                    self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+                else:
+                    self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT, 0o644)
+                    os.ftruncate(self.fd, keep)
+                    os.lseek(self.fd, keep, os.SEEK_SET)
+                    self.size = keep
             except OSError as e:
                 folder._fail(self.path, e)
 

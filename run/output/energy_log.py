@@ -11,13 +11,19 @@ class EnergyLog:
     is removed again). ``rows`` keeps every row in memory, so the file can be written again if
     the folder disappears."""
 
-    def __init__(self, folder, columns: list[str], name: str = "energy.csv"):
+    def __init__(self, folder, columns: list[str], name: str = "energy.csv",
+                 resume: list[dict] | None = None):
+        """``resume``: the rows before a restart (read_rows); the file continues after them."""
         self.columns = columns
-        self.rows: list[dict] = []
+        self.rows: list[dict] = list(resume or [])
         self.name = name
-        self.file = AppendLog(folder, name)
-        self.written = 0     # rows that are on disk
-        self.file.write(csv_line(columns, dict(zip(columns, columns))))
+        if resume is None:
+            self.file = AppendLog(folder, name)
+            self.written = 0     # rows that are on disk
+            self.file.write(csv_line(columns, dict(zip(columns, columns))))
+        else:
+            self.file = AppendLog(folder, name, keep=len(self.text().encode()))
+            self.written = len(self.rows)
 
     @property
     def last(self) -> dict | None:
@@ -57,3 +63,33 @@ def energy_law(rows: list[dict]) -> dict:
     E_ref = max(abs(E0), abs(E1), abs(E1 - E0))
     return {"worst_rate_mismatch": worst / scale,
             "energy_balance_error": abs(E1 - E0 - pred) / E_ref if E_ref else 0.0}
+
+
+def read_rows(path, columns: list[str], n: int) -> list[dict] | None:
+    """The first ``n`` rows of an energy.csv with these columns, as the run logged them
+    (floats are written with all their digits, so they are read back exactly), or None if
+    the file does not start with them (it was changed, or another run's)."""
+    import csv
+    try:
+        with open(path, newline="") as fh:
+            reader = csv.reader(fh)
+            if next(reader, None) != columns:
+                return None
+            rows = []
+            for rec in reader:
+                if len(rows) == n:
+                    break
+                if len(rec) != len(columns):
+                    return None
+                row = {}
+                for k, v in zip(columns, rec):
+                    if v == "":
+                        continue
+                    try:
+                        row[k] = int(v)
+                    except ValueError:
+                        row[k] = float(v)
+                rows.append(row)
+    except (OSError, UnicodeDecodeError, csv.Error, ValueError):
+        return None
+    return rows if len(rows) == n else None

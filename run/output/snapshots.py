@@ -56,8 +56,23 @@ class SnapshotSeries:
             self.pvd.append((state["t"], name))
             self.folder.write_text("surface.pvd", formats.pvd_text(self.pvd))
 
-    def _record(self, state: dict):
+    def _record(self, state: dict, write: bool = True):
         """What a snapshot adds besides its .vtu (defects.csv on closed surfaces)."""
+
+    def resume(self, saved: list[dict], pvd: list):
+        """Rank 0, after a restart: the earlier snapshots (``saved``: t, energy, written and
+        the raw arrays of each) and the .pvd entries already on disk."""
+        for sv in saved:
+            state = self.state(sv["t"], sv["energy"], sv["raw"])
+            state["written"] = sv["written"]
+            self.states.append(state)
+            self._record(state, write=False)
+        self.pvd = [(float(t), str(n)) for t, n in pvd]
+
+    def saved(self) -> list[dict]:
+        """Rank 0: what ``resume`` needs of the snapshots so far (for a checkpoint)."""
+        return [{"t": s["t"], "energy": s["energy"], "written": s.get("written", True),
+                 "raw": s["raw"]} for s in self.states]
 
     def snapshot(self, t: float, energy: float | None):
         """Collective: a snapshot at t (the hook first, on every rank)."""
@@ -86,6 +101,14 @@ class FlatSnapshots(SnapshotSeries):
         P, D = formats.gather_cells(p.comm, pts, data)
         if p.comm.rank != 0:
             return None
+        return self.state(t, energy, {"P": P, **{f"D.{k}": v for k, v in D.items()}})
+
+    def state(self, t, energy, raw: dict) -> dict:
+        """Rank 0: the state of a snapshot from its gathered arrays ``raw`` (kept with the
+        state, and in a checkpoint, so that a restarted run draws the earlier snapshots)."""
+        p = self.problem
+        P = raw["P"]
+        D = {k[2:]: v for k, v in raw.items() if k.startswith("D.")}
         surf = p.surface
         if self.flat_mesh is None:
             cell = "interval" if surf.tdim == 1 else "triangle"
@@ -94,7 +117,7 @@ class FlatSnapshots(SnapshotSeries):
         fm = self.flat_mesh
         # (a fixed surface, flow.motion = "none", has no displacement block)
         u = D["u"].reshape(-1, 2)[fm.first] if "u" in D else np.zeros_like(fm.Y)
-        state = {"t": t, "energy": energy, "Y": fm.Y, "D": D, "u": u}
+        state = {"t": t, "energy": energy, "Y": fm.Y, "D": D, "u": u, "raw": raw}
         if "q" in D:
             state["view"] = p.kind.view(D["q"].reshape(-1, p.sizes["q"])[fm.first], 2)
         return state
@@ -128,12 +151,18 @@ class SurfaceSnapshots(SnapshotSeries):
         data = p.gather_surface({"normal": n, "H": H[:, None]})
         if data is None:
             return None
+        return self.state(t, energy, data)
+
+    def state(self, t, energy, data: dict) -> dict:
+        """Rank 0: the state of a snapshot from its gathered arrays (see FlatSnapshots)."""
+        p = self.problem
         if self.tris is None:
             sub = formats.SUBCELLS[("triangle", p.degree)]
             self.tris = np.concatenate([data["cells"][:, list(c)] for c in sub])
         u = data.get("u", np.zeros_like(data["Y"]))
         state = {"t": t, "energy": energy, "Y": data["Y"], "X": data["Y"] + u, "u": u,
-                 "normal": data["normal"], "H": data["H"][:, 0], "tris": self.tris}
+                 "normal": data["normal"], "H": data["H"][:, 0], "tris": self.tris,
+                 "raw": data}
         if "q" in data:
             view = state["view"] = p.kind.view(data["q"], 3, state["normal"])
             state["mu_view"] = p.kind.view(data["mu"], 3, state["normal"])
@@ -142,7 +171,7 @@ class SurfaceSnapshots(SnapshotSeries):
                                                 state["normal"])
         return state
 
-    def _record(self, state):
+    def _record(self, state, write: bool = True):
         if "defects" in state:
             self.defects.append({"t": state["t"], **defects.summarize(state["defects"])})
             rows = ["t,x,y,z,charge,q_min\n"]
@@ -150,7 +179,8 @@ class SurfaceSnapshots(SnapshotSeries):
                 for d in st.get("defects", []):
                     rows.append(f"{st['t']!r},{d['x']!r},{d['y']!r},{d['z']!r},"
                                 f"{d['charge']},{d['q_min']!r}\n")
-            self.folder.write_text("defects.csv", "".join(rows))
+            if write:
+                self.folder.write_text("defects.csv", "".join(rows))
 
     def vtu(self, state):
         pdata = {"displacement": state["u"], "normal": state["normal"], "H": state["H"],

@@ -30,6 +30,8 @@ class RunRecord:
     wall: dict = field(default_factory=lambda: {"start": time.perf_counter()})
     warnings: list = field(default_factory=list)
     linear_solver: str | None = None
+    checkpoints: dict | None = None      # what this process wrote (run.driver.restart)
+    restarts: list = field(default_factory=list)   # the checkpoints the run continued from
 
 
 class Summary:
@@ -95,6 +97,10 @@ class Summary:
             s["defects"] = self.snapshots.defects
         s["snapshots"] = [{"t": sn["t"], "energy": sn.get("energy")}
                           for sn in self.snapshots.states] if self.snapshots else []
+        if r.checkpoints is not None:
+            s["checkpoints"] = r.checkpoints
+        if r.restarts:
+            s["restarts"] = list(r.restarts)
         if r.warnings:
             s["warnings"] = list(r.warnings)
         if self.folder is not None and self.folder.skipped:

@@ -113,6 +113,7 @@ class TimeSection:
     error_control: str
     rtol: float
     atol: float
+    limit: float
 
 
 @dataclass(frozen=True)
@@ -137,6 +138,9 @@ class OutputSection:
     progress: float
     tangle_tol: float
     min_angle: float
+    checkpoint: bool
+    checkpoint_every: int
+    checkpoint_minutes: float
 
 
 @dataclass(frozen=True)

@@ -298,6 +298,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                              _one_of(["auto", "all", "differential"])),
         "rtol": Key(NUM, 1e-3, "relative local error tolerance of the adaptivity", _positive),
         "atol": Key(NUM, 1e-3, "absolute local error tolerance of the adaptivity", _positive),
+        "limit": Key(NUM, 0.0, "wall-clock minutes of stepping after which the run stops as "
+                     "a job's time limit would, writing its checkpoint (0: none; continue "
+                     "with --restart)", _nonneg),
     },
     "discretization": {
         "degree": Key(int, 1, "Lagrange degree of u, q, mu", _degree),
@@ -344,6 +347,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "min_angle": Key(NUM, 1.0, "closed moving surfaces: stop when the smallest angle of "
                          "the deformed mesh falls below this many degrees (0: never)",
                          lambda v: None if 0 <= v < 60 else "must be in [0, 60) degrees"),
+        "checkpoint": Key(bool, True, "write checkpoint.npz (docs/checkpoint.md) at the end, "
+                          "when the run stops for a signal, a time limit, a full disk or "
+                          "limits.max_steps, and periodically; python3 -m run --restart OUT "
+                          "continues from it"),
+        "checkpoint_every": Key(int, 1000, "accepted steps between checkpoints (0: not by "
+                                "steps)", _count(0, 10 ** 12)),
+        "checkpoint_minutes": Key(NUM, 30.0, "wall-clock minutes between checkpoints (0: not "
+                                  "by time)", _nonneg),
     },
     "limits": {
         # Memory: the direct factorization needs about 9 kB per unknown, growing faster than

@@ -39,11 +39,27 @@ class Refresh:
         self.reuse, self.matrix_free = reuse, matrix_free
         self._since, self._failures_seen, self._built_shift = 0, 0, None
         self.builds = 0
+        #: after a restart: the last linear solve's iterations before the checkpoint (the
+        #: new KSP has done none yet)
+        self.last_iterations: int | None = None
+
+    def state(self, its: int) -> list:
+        """For a checkpoint: the counters, and ``its``, the last linear solve's iterations
+        at the boundary."""
+        if self.last_iterations is not None:
+            its = self.last_iterations
+        return [self._since, self._failures_seen, self._built_shift, self.builds, its]
+
+    def set_state(self, s: list):
+        self._since, self._failures_seen, self._built_shift, self.builds, \
+            self.last_iterations = s
 
     def __call__(self, ts, shift) -> bool:
         failures = ts.getSNESFailures()
         self._since += 1
         its = ts.getSNES().getKSP().getIterationNumber()   # of the last linear solve
+        if self.last_iterations is not None:
+            its, self.last_iterations = self.last_iterations, None
         if self.matrix_free:
             stale = (its > MF_REBUILD_ITERATIONS or failures != self._failures_seen
                      or self._built_shift is None

@@ -60,6 +60,10 @@ class TimeStepper:
         # the reused (or geometry-frozen) preconditioner: the Jacobian's sparsity, own values
         self.P_mat = p.create_jacobian() if self.reuse > 1 or self.matrix_free else None
         self._good = None
+        self._mark = None          # run.solvers.stepstate.TSMark at the loop's boundary
+        self._stepped = False      # a step was tried since the mark
+        self.checkpointing = False  # set by the run: mark the boundaries
+        self._P_at = None          # (x, xdot, shift) of the last assembly of P
         # the constraints' dense rank-one part, applied on top of the assembled Jacobian and
         # put into its LU preconditioner by the Woodbury identity (the matrix-free operator
         # differences the whole residual, constraints included)
@@ -240,6 +244,7 @@ class TimeStepper:
                 J.assemble()   # MFFD: takes the current state as its base point
             if self.refresh(ts, shift):
                 self.p.assemble_jacobian(P)
+                self._P_built(x, xdot, shift)
             self.timings["assemble_J"] += time.perf_counter() - t0
             return True
         A = self.J_mat
@@ -251,13 +256,68 @@ class TimeStepper:
             # re-assembling bumps P's state, so PETSc refactors it; otherwise the factorization
             # of the old P is reused as the preconditioner of GMRES on the exact Jacobian J
             self.p.assemble_jacobian(P)
+            self._P_built(x, xdot, shift)
         self.timings["assemble_J"] += time.perf_counter() - t0
         return True
+
+    def _P_built(self, x, xdot, shift):
+        """Keep where P was assembled: a restart assembles it there again (stepstate)."""
+        if self._P_at is None:
+            self._P_at = (x.duplicate(), xdot.duplicate(), 0.0)
+        x.copy(self._P_at[0])
+        xdot.copy(self._P_at[1])
+        self._P_at = (self._P_at[0], self._P_at[1], float(shift))
+
+    # -- checkpoints (run.solvers.stepstate) -------------------------------------------------
+    def mark(self):
+        """At the top of the time loop (a step boundary): what a checkpoint would hold."""
+        if not self.checkpointing:
+            return
+        from run.solvers import stepstate
+        self._stepped = False
+        self._mark = stepstate.mark(self.ts)
+        self._mark_its = self.ts.getSNES().getKSP().getIterationNumber()
+        self._mark_tangled = self.tangled_iterates
+
+    def boundary_state(self, rewind: bool) -> tuple[dict, dict]:
+        """(header, vectors) of the last marked boundary; ``rewind``: a failed step came
+        after it (the run is stopping), undo what it did to the TS first."""
+        from run.solvers import stepstate
+        m = self._mark
+        if rewind and self._stepped:
+            stepstate.rewind(self.ts, m)
+            self._stepped = False
+        self.restore()
+        vecs = stepstate.history(self.ts, m)
+        vecs["y"] = self.x
+        header = {"ts": m.header(), "refresh": self.refresh.state(self._mark_its),
+                  "tangled_iterates": self._mark_tangled, "P_shift": None}
+        if self._P_at is not None:
+            vecs["P_x"], vecs["P_xdot"] = self._P_at[0], self._P_at[1]
+            header["P_shift"] = self._P_at[2]
+        return header, vecs
+
+    def resume(self, header: dict, vecs: dict):
+        """Continue from a boundary written by ``boundary_state`` (same scene and scheme)."""
+        from run.solvers import stepstate
+        vecs["y"].copy(self.x)
+        stepstate.restore(self.ts, header["ts"], vecs)
+        self.refresh.set_state(list(header["refresh"]))
+        self.tangled_iterates = int(header["tangled_iterates"])
+        if header["P_shift"] is not None and self.P_mat is not None:
+            self._load(vecs["P_x"], vecs["P_xdot"])
+            self.p.shift.value = header["P_shift"]
+            self.p.update_constraints()
+            self.p.assemble_jacobian(self.P_mat)
+            self._P_built(vecs["P_x"], vecs["P_xdot"], header["P_shift"])
+        self._load(self.x)
+        self.remember()
 
     # -- stepping -----------------------------------------------------------------------------
     def step(self, t: float):
         """One accepted TS step (PETSc retries failed solves with smaller steps); returns
         TS's converged reason (< 0: no step could be taken)."""
+        self._stepped = True
         first = self._start_up and self.ts.getStepNumber() == 0    # (again after a rollback)
         if first:
             self._measure(every_block=False)

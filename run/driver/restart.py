@@ -1,0 +1,161 @@
+"""Checkpoints of a run and its restart (docs/checkpoint.md): what the driver writes into
+checkpoint.npz (run.output.checkpoint) at a step boundary, and how a restarted run puts it
+back -- the state y, the constraints' reference values, the stepper (run.solvers.stepper:
+TS, scheme history, preconditioner), the time loop (run.driver.timeloop.LoopState),
+energy.csv's rows and the snapshots so far -- so that the steps that follow are the ones
+an uninterrupted run takes.
+
+``Checkpoints`` belongs to one Run; every method is collective unless it says otherwise.
+"""
+from __future__ import annotations
+
+import datetime
+import time
+
+import numpy as np
+
+from run.output import checkpoint as ckpt
+from run.output.energy_log import read_rows
+from run.process.errors import InputError
+
+#: stops after which a checkpoint is written (the others are numerical: continuing would
+#: meet the same stop)
+STOPS = ("signal", "time-limit", "output-error", "max-steps")
+
+
+class Checkpoints:
+    """``run``: the run.driver.run.Run; ``restart``: (header, arrays) of the checkpoint it
+    continues from, or None."""
+
+    def __init__(self, run, restart=None):
+        self.run = run
+        self.restart = restart
+        self.enabled = bool(run.scene.output.checkpoint)
+        self.keys = None
+        self.mesh_digest = None
+        self.writes: list[dict] = []        # {t, seconds, bytes} of this process's writes
+
+    # -- set-up ---------------------------------------------------------------------------------
+    def prepare(self, problem):
+        """After the problem exists: the node keys and the mesh's digest (checked against
+        the checkpoint's on a restart)."""
+        if not (self.enabled or self.restart):
+            return
+        if self.enabled:
+            try:
+                from run.solvers.tsshim import shim
+                shim()
+            except InputError as e:
+                self.enabled = False
+                self.run._warn(f"no checkpoints: {e}")
+        self.keys = ckpt.node_keys(problem.W, problem.mesh)
+        self.mesh_digest = ckpt.mesh_fingerprint(problem.mesh)
+
+    def restore_problem(self, problem):
+        """A restart: the state and the constraints' reference values of the checkpoint."""
+        header, arrays = self.restart
+        out = self.run.out
+        if header["mesh_fingerprint"] != self.mesh_digest:
+            raise InputError(f"--restart {out}: the mesh differs from the checkpoint's (mesh "
+                             f"fingerprint {self.mesh_digest}, the checkpoint's "
+                             f"{header['mesh_fingerprint']}); was the mesh file changed? "
+                             "run the scene again")
+        self.rows = ckpt.local_rows(arrays, self.keys, out)
+        y = problem.y
+        y.x.array[:] = self.rows["y"].reshape(-1)
+        y.x.scatter_forward()
+        for cst, (target, modulus) in zip(problem.constraints, header["constraints"]):
+            cst.target, cst.modulus = target, modulus
+
+    def energy_rows(self, columns) -> list[dict]:
+        header, _ = self.restart
+        path = self.run.folder.path / "energy.csv"
+        rows = read_rows(path, columns, header["rows"]) if self.run.rank == 0 else []
+        bad = self.run.comm.bcast(rows is None, root=0)
+        if bad:
+            raise InputError(f"--restart {self.run.out}: energy.csv does not hold the "
+                             f"{header['rows']} rows the checkpoint was written after (it was "
+                             "changed or replaced); run the scene again")
+        if self.run.rank == 0:
+            n = rows[-1] if rows else None
+            if n is not None and repr(n.get("t")) != repr(header["t"]):
+                raise InputError(f"--restart {self.run.out}: energy.csv's last row is at "
+                                 f"t={n.get('t')}, the checkpoint at t={header['t']}")
+        return rows
+
+    def restore_stepper(self, stepper):
+        header, arrays = self.restart
+        from petsc4py import PETSc  # noqa: F401
+        vecs = {}
+        for name, vals in self.rows.items():
+            v = stepper.x.duplicate()
+            n = v.getLocalSize()
+            v.setArray(np.ascontiguousarray(vals.reshape(-1)[:n]))
+            vecs[name] = v
+        stepper.resume(header["stepper"], vecs)
+
+    def restore_snapshots(self, snapshots):
+        """Rank 0: the earlier snapshots (their arrays) and surface.pvd's entries."""
+        header, arrays = self.restart
+        if self.run.rank != 0:
+            return
+        saved = []
+        for i, sv in enumerate(header["snapshots"]):
+            pre = f"snap.{i}."
+            raw = {k[len(pre):]: v for k, v in arrays.items() if k.startswith(pre)}
+            saved.append({"t": sv["t"], "energy": sv["energy"], "written": sv["written"],
+                          "raw": raw})
+        snapshots.resume(saved, header["pvd"])
+
+    # -- writing --------------------------------------------------------------------------------
+    def write(self, rewind: bool = False) -> bool:
+        """A checkpoint of the boundary the stepper marked last (``rewind``: a failed step
+        came after it). Returns whether it was written (the same on every rank)."""
+        r = self.run
+        if not self.enabled or r.stepper is None or r.stepper._mark is None:
+            return False
+        t0 = time.perf_counter()
+        loop = r.loop
+        st_header, vecs = r.stepper.boundary_state(rewind)
+        header = {
+            "format": ckpt.FORMAT, "format_version": ckpt.FORMAT_VERSION,
+            "gaugeflow": ckpt.gaugeflow_version(), "written": datetime.datetime.now(
+                datetime.timezone.utc).isoformat(timespec="seconds"),
+            "scene": r.scene.as_dict(), "scene_file": r.record.scene_path,
+            "scene_fingerprint": ckpt.scene_fingerprint(r.scene),
+            "mesh_fingerprint": self.mesh_digest, "ranks": r.comm.size,
+            "t": loop.state.t, "steps": loop.state.nsteps, "rows": len(r.log.rows),
+            "loop": loop.state.header(), "stepper": st_header,
+            "constraints": [[c.target, c.modulus] for c in r.problem.constraints],
+            "warnings": list(r.warnings), "restarts": r.restarts,
+        }
+        extra = {}
+        if r.rank == 0:
+            saved = r.snapshots.saved()
+            header["snapshots"] = [{k: s[k] for k in ("t", "energy", "written")}
+                                   for s in saved]
+            header["pvd"] = [list(e) for e in r.snapshots.pvd]
+            for i, s in enumerate(saved):
+                for k, v in s["raw"].items():
+                    extra[f"snap.{i}.{k}"] = np.asarray(v)
+            if r.log.rows and repr(r.log.last["t"]) != repr(loop.state.t):
+                raise RuntimeError("the checkpoint's boundary is not energy.csv's last row")
+        ok = ckpt.write(r.folder, r.comm, header, self.keys, vecs, r.problem.bs, extra)
+        ok = r.comm.bcast(ok, root=0)
+        if ok and r.rank == 0:
+            size = (r.folder.path / ckpt.NAME).stat().st_size
+            self.writes.append({"t": loop.state.t, "seconds": time.perf_counter() - t0,
+                                "bytes": size})
+        clock = getattr(loop.sync, "clock", None)
+        if clock is not None:
+            clock.written()
+        return ok
+
+    def summary(self) -> dict:
+        """Rank 0: the checkpoints this process wrote (summary.json)."""
+        w = self.writes
+        if not w:
+            return {"written": 0}
+        return {"written": len(w), "last_t": w[-1]["t"], "bytes": w[-1]["bytes"],
+                "seconds_total": sum(x["seconds"] for x in w),
+                "seconds_max": max(x["seconds"] for x in w)}
