@@ -40,13 +40,14 @@ def restart_scene(out: Path, scene_path, overrides):
     """(scene, (header, arrays), scene path) of a restart: the checkpoint's scene (or the
     given file's) with the overrides, refused with one line if it is another scene or the
     checkpoint another version's."""
+    import copy
     from run import scene as scene_mod
     from run.output import checkpoint as ckpt
     header, arrays = ckpt.read(out)
     if scene_path is not None:
         sc = scene_mod.load(scene_path, overrides)
     else:
-        data = header["scene"]
+        data = copy.deepcopy(header["scene"])
         for a in overrides:
             scene_mod.apply_override(data, a)
         sc = scene_mod.validate(data)

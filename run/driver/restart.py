@@ -68,20 +68,41 @@ class Checkpoints:
             cst.target, cst.modulus = target, modulus
 
     def energy_rows(self, columns) -> list[dict]:
+        """energy.csv's rows up to the checkpoint (every rank: the loop and its checks read
+        them), refused if the file does not hold them."""
         header, _ = self.restart
-        path = self.run.folder.path / "energy.csv"
-        rows = read_rows(path, columns, header["rows"]) if self.run.rank == 0 else []
-        bad = self.run.comm.bcast(rows is None, root=0)
-        if bad:
-            raise InputError(f"--restart {self.run.out}: energy.csv does not hold the "
-                             f"{header['rows']} rows the checkpoint was written after (it was "
-                             "changed or replaced); run the scene again")
-        if self.run.rank == 0:
-            n = rows[-1] if rows else None
-            if n is not None and repr(n.get("t")) != repr(header["t"]):
-                raise InputError(f"--restart {self.run.out}: energy.csv's last row is at "
-                                 f"t={n.get('t')}, the checkpoint at t={header['t']}")
+        r = self.run
+        rows = read_rows(r.folder.path / "energy.csv", columns, header["rows"]) \
+            if r.rank == 0 else None
+        msg = None
+        if r.rank == 0:
+            if rows is None:
+                msg = (f"--restart {r.out}: energy.csv does not hold the {header['rows']} "
+                       "rows the checkpoint was written after (it was changed or replaced); "
+                       "run the scene again")
+            elif rows and repr(float(rows[-1]["t"])) != repr(float(header["t"])):
+                msg = (f"--restart {r.out}: energy.csv's last row is at t={rows[-1]['t']}, "
+                       f"the checkpoint's at t={header['t']}; run the scene again")
+        msg, rows = r.comm.bcast((msg, rows), root=0)
+        if msg:
+            raise InputError(msg)
         return rows
+
+    def loop_state(self) -> dict | None:
+        """The time loop's state to continue from (None: no restart); with other output
+        times or t_end than the checkpoint's, the snapshot times still to come are the
+        scene's after t."""
+        if not self.restart:
+            return None
+        header = self.restart[0]
+        state = dict(header["loop"])
+        sc, old = self.run.scene, header["scene"]
+        if list(sc.output.times) != list(old["output"]["times"]) or \
+                sc.time.t_end != old["time"]["t_end"]:
+            eps = 1e-12 * sc.time.t_end
+            state["snaps"] = sorted(s for s in set(float(x) for x in sc.output.times)
+                                    if s > state["t"] + eps)
+        return state
 
     def restore_stepper(self, stepper):
         header, arrays = self.restart
@@ -106,6 +127,10 @@ class Checkpoints:
             saved.append({"t": sv["t"], "energy": sv["energy"], "written": sv["written"],
                           "raw": raw})
         snapshots.resume(saved, header["pvd"])
+        try:    # the last state of the stop this run continues from: no longer the last
+            (self.run.folder.path / "surface_last.vtu").unlink()
+        except OSError:
+            pass
 
     # -- writing --------------------------------------------------------------------------------
     def write(self, rewind: bool = False) -> bool:

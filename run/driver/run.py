@@ -114,8 +114,7 @@ class Run:
             signals.on_signal(self._signal_now)
             self.phase = "stepping"
             try:
-                restart = self.ckpts.restart
-                self.loop.run(resume=restart[0]["loop"] if restart else None,
+                self.loop.run(resume=self.ckpts.loop_state(),
                               checkpoint=self.ckpts.write)
             finally:
                 if self.loop.elapsed is not None:
@@ -260,8 +259,11 @@ class Run:
                 self.snapshots.pvd.clear()   # the snapshot files went with the folder
         last = None
         if self.phase == "stepping" and rec.stop is not None and self.last_row is not None:
-            if rec.stop.kind in CHECKPOINT_STOPS and not self.comm.bcast(lost, root=0):
-                self.ckpts.write(rewind=True)
+            if rec.stop.kind in CHECKPOINT_STOPS and not self.comm.bcast(lost, root=0) \
+                    and self.ckpts.write(rewind=True):
+                # (the same exception, so its signal and exit code stay)
+                rec.stop.args = (f"{rec.stop}; checkpoint.npz is written: continue with "
+                                 f"--restart {self.out}",)
             self.stepper.restore()
             # the last state is already on disk if it was the last snapshot (rank 0 knows;
             # every rank must take the same decision, since gathering is collective)

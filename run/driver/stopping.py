@@ -51,9 +51,7 @@ class Clock:
 
 def time_limit_stop(limit_min: float, t: float | None) -> RunStopped:
     return RunStopped("time-limit", f"the wall-clock limit time.limit = {limit_min:g} min was "
-                      f"reached at t={t:.6g}; every accepted step is in energy.csv and the "
-                      "checkpoint is written: continue with python3 -m run --restart "
-                      "OUT", t)
+                      f"reached at t={t:.6g}; every accepted step is in energy.csv", t)
 
 
 class Synchronizer:

@@ -1,0 +1,228 @@
+"""Checkpoint and restart (docs/checkpoint.md): a run interrupted -- by SIGTERM through the
+command line, by a kill after one of its periodic checkpoints (output.checkpoint_every), by
+its wall-clock limit (time.limit) or by limits.max_steps -- and continued with
+``--restart OUT`` writes the same energy.csv, snapshots and defects.csv as the run that was
+never interrupted: bitwise serially and on the same number of ranks, to round-off from 2
+ranks to 1. Every time scheme, with adaptive steps; a flat scene, a moving sphere with a
+field (the FO-Helfrich sphere, refinement 1, with the reused preconditioner and the area
+constraint) and the LdG extension script. A finished run continues to a later t_end; a
+checkpoint of another scene is refused."""
+from __future__ import annotations
+
+import filecmp
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from conftest import ROOT
+
+PY = "/usr/bin/python3" if Path("/usr/bin/python3").exists() else sys.executable
+QUIET = ["--set", "output.plots=false", "--set", "output.progress=1e9"]
+SCENES = {
+    "flat": (["-m", "run"], ["run/scenes/flat_twist_1d.toml", "--set", "surface.cells=[4,40]",
+                             "--set", "time.t_end=0.3", "--set", "output.times=[0.0,0.1,0.3]",
+                             "--set", "time.scheme=bdf2"]),
+    "sphere": (["-m", "run"], ["run/scenes/sphere_fo_helfrich.toml", "--set",
+                               "surface.refinement=1", "--set", "time.t_end=0.3", "--set",
+                               "output.times=[0.0,0.1,0.3]"]),
+    "ldg": (["run/extensions/ldg_helfrich.py"],
+            ["run/scenes/sphere_ldg_helfrich.toml", "--set", "surface.refinement=1", "--set",
+             "time.t_end=2.0", "--set", "output.times=[0.0,1.0,2.0]"]),
+}
+COMPARED = ("energy.csv", "surface.pvd", "defects.csv")
+
+
+def _env():
+    return dict(os.environ, PYTHONPATH=str(ROOT), OMPI_ALLOW_RUN_AS_ROOT="1",
+                OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMPI_MCA_rmaps_base_oversubscribe="1")
+
+
+def cli(entry, args, ranks=1, **kw):
+    cmd = [PY] + entry + args
+    if ranks > 1:
+        mpirun = shutil.which("mpirun")
+        if mpirun is None:
+            pytest.skip("no mpirun")
+        cmd = [mpirun, "-n", str(ranks)] + cmd
+    return subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True,
+                          timeout=600, **kw)
+
+
+def rows(path: Path) -> int:
+    return len(path.read_text().splitlines()) - 1
+
+
+def same_outputs(a: Path, b: Path):
+    """Bitwise: energy.csv, every snapshot, surface.pvd, defects.csv."""
+    names = [n for n in COMPARED if (a / n).exists()] + sorted(p.name for p in a.glob("*.vtu"))
+    assert names
+    for n in names:
+        assert (b / n).exists(), n
+        assert filecmp.cmp(a / n, b / n, shallow=False), f"{n} differs"
+    assert sorted(p.name for p in a.glob("*.vtu")) == sorted(p.name for p in b.glob("*.vtu"))
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The uninterrupted run of each scene (computed once, on first use)."""
+    done = {}
+
+    def get(name):
+        if name not in done:
+            entry, args = SCENES[name]
+            out = tmp_path_factory.mktemp(f"ref-{name}") / "o"
+            r = cli(entry, args + QUIET + ["--out", str(out)])
+            assert r.returncode == 0, r.stderr
+            done[name] = out
+        return done[name]
+    return get
+
+
+def _restart(entry, out: Path, *extra, ranks=1):
+    r = cli(entry, ["--restart", str(out)] + list(extra), ranks=ranks)
+    assert r.returncode == 0, r.stderr
+    return r
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_sigterm_then_restart_is_bitwise(name, reference, tmp_path):
+    entry, args = SCENES[name]
+    ref = reference(name)
+    out = tmp_path / "o"
+    p = subprocess.Popen([PY] + entry + args + QUIET + ["--out", str(out)], cwd=ROOT,
+                         env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    want = rows(ref / "energy.csv") // 3
+    while p.poll() is None:
+        f = out / "energy.csv"
+        if f.exists() and rows(f) >= want:
+            p.send_signal(signal.SIGTERM)
+            break
+        time.sleep(0.002)
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 128 + signal.SIGTERM, err
+    assert "continue with --restart" in err
+    header = json.loads(bytes(np.load(out / "checkpoint.npz")["header"]).decode())
+    assert 0 < header["rows"] < rows(ref / "energy.csv")
+    _restart(entry, out)
+    same_outputs(ref, out)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "completed" and s["restarts"][0]["t"] == header["t"]
+
+
+@pytest.mark.parametrize("name", list(SCENES))
+def test_kill_after_a_periodic_checkpoint_then_restart_is_bitwise(name, reference, tmp_path):
+    """SIGKILL (nothing written at the stop) after the first checkpoint of
+    output.checkpoint_every = 4: energy.csv has rows past it, which the restart cuts off."""
+    entry, args = SCENES[name]
+    ref = reference(name)
+    out = tmp_path / "o"
+    p = subprocess.Popen([PY] + entry + args + QUIET + ["--out", str(out), "--set",
+                         "output.checkpoint_every=4"], cwd=ROOT, env=_env(),
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    while p.poll() is None and not (out / "checkpoint.npz").exists():
+        time.sleep(0.002)
+    p.kill()
+    p.wait(timeout=60)
+    header = json.loads(bytes(np.load(out / "checkpoint.npz")["header"]).decode())
+    assert header["rows"] < rows(ref / "energy.csv")
+    assert rows(out / "energy.csv") >= header["rows"]
+    _restart(entry, out)
+    same_outputs(ref, out)
+
+
+@pytest.mark.mpi
+def test_every_scheme_restarts_bitwise_with_adaptive_steps(tmp_path, comm):
+    """In-process (and under mpirun -n 2 on 2 ranks): stopped by limits.max_steps after 9
+    steps, continued with a larger limit; TSBDF's history (orders 2-5 ramp up over these
+    steps), TSBEULER's error estimate and the linearly implicit schemes."""
+    from run.__main__ import main
+    tmp = Path(comm.bcast(str(tmp_path), root=0))
+    base = ["run/scenes/flat_twist_1d.toml", "--set", "surface.cells=[4,30]", "--set",
+            "time.t_end=0.12", "--set", "output.times=[0.0,0.05,0.12]"] + QUIET
+    cwd = os.getcwd()
+    os.chdir(ROOT)
+    try:
+        from run.solvers.schemes import SCHEMES
+        for scheme in SCHEMES:
+            a, b = tmp / f"{scheme}-a", tmp / f"{scheme}-b"
+            args = base + ["--set", f"time.scheme={scheme}"]
+            assert main(args + ["--out", str(a)]) == 0
+            assert main(args + ["--out", str(b), "--set", "limits.max_steps=9"]) == 3
+            assert main(["--restart", str(b), "--set", "limits.max_steps=100000"]) == 0
+            if comm.rank == 0:
+                assert rows(a / "energy.csv") > 12, scheme
+                same_outputs(a, b)
+            comm.barrier()
+    finally:
+        os.chdir(cwd)
+
+
+def test_time_limit_stops_and_the_restart_is_bitwise(reference, tmp_path):
+    entry, args = SCENES["sphere"]
+    ref = reference("sphere")
+    out = tmp_path / "o"
+    r = cli(entry, args + QUIET + ["--out", str(out), "--set", "time.limit=0.01"])
+    assert r.returncode == 3 and "time.limit" in r.stderr, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["stop"]["kind"] == "time-limit" and s["checkpoints"]["written"] == 1
+    _restart(entry, out, "--set", "time.limit=0")
+    same_outputs(ref, out)
+
+
+def test_two_ranks_then_two_or_one(tmp_path):
+    """The flat scene on 2 ranks, stopped by limits.max_steps: continued on 2 ranks it is
+    bitwise the uninterrupted 2-rank run; on 1 rank it agrees to round-off."""
+    if shutil.which("mpirun") is None or MPI.COMM_WORLD.size > 1:
+        pytest.skip("needs mpirun, run serially")
+    entry, args = SCENES["flat"]
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert cli(entry, args + QUIET + ["--out", str(a)], ranks=2).returncode == 0
+    r = cli(entry, args + QUIET + ["--out", str(b), "--set", "limits.max_steps=12"], ranks=2)
+    assert r.returncode == 3, r.stderr
+    c = tmp_path / "c"
+    shutil.copytree(b, c)
+    _restart(entry, b, "--set", "limits.max_steps=100000", ranks=2)
+    same_outputs(a, b)
+    _restart(entry, c, "--set", "limits.max_steps=100000")
+    ea = np.genfromtxt(a / "energy.csv", delimiter=",", names=True)
+    ec = np.genfromtxt(c / "energy.csv", delimiter=",", names=True)
+    assert len(ea) == len(ec)
+    for k in ("t", "dt", "energy", "dissipation"):
+        assert np.max(np.abs(ea[k] - ec[k])) <= 1e-10 * max(1.0, np.max(np.abs(ea[k]))), k
+
+
+def test_finished_run_continues_to_a_later_t_end(tmp_path):
+    entry, args = SCENES["flat"]
+    out = tmp_path / "o"
+    assert cli(entry, args + QUIET + ["--out", str(out)]).returncode == 0
+    before = (out / "energy.csv").read_text()
+    r = _restart(entry, out, "--set", "time.t_end=0.6", "--set", "output.times=[0.0,0.1,0.3,0.6]")
+    text = (out / "energy.csv").read_text()
+    assert text.startswith(before) and len(text) > len(before)
+    t = np.genfromtxt(out / "energy.csv", delimiter=",", names=True)["t"]
+    assert np.all(np.diff(t) > 0) and abs(t[-1] - 0.6) < 1e-12
+    assert sorted(p.name for p in out.glob("*.vtu"))[-1] == "surface_0003.vtu"
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "completed" and s["scene"]["time"]["t_end"] == 0.6
+    assert "done" in r.stdout
+
+
+def test_a_checkpoint_of_another_scene_is_refused(tmp_path):
+    entry, args = SCENES["flat"]
+    out = tmp_path / "o"
+    assert cli(entry, args + QUIET + ["--out", str(out)]).returncode == 0
+    r = cli(entry, ["--restart", str(out), "--set", "flow.gauge=upper"])
+    assert r.returncode == 2
+    lines = [x for x in r.stderr.splitlines() if x.startswith("gaugeflow:")]
+    assert len(lines) == 1 and "flow.gauge" in lines[0] and "Traceback" not in r.stderr
+    r = cli(entry, ["run/scenes/flat_twist_2d.toml", "--restart", str(out)])
+    assert r.returncode == 2 and "surface." in r.stderr
