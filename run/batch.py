@@ -23,7 +23,10 @@ are letters, digits and _ . + = -, so nothing is written outside DIR); a member 
 while running (a stopped run, a crash) is reported and the others go on; a signal (Ctrl-C,
 SIGTERM) stops the whole batch: the member in progress is written as stopped, the rest are
 marked "not run". DIR/batch.csv and DIR/batch.md summarize all members and DIR/energies.png
-overlays their energy curves. Under mpirun every member uses all ranks. --set overrides apply
+overlays their energy curves. --restart (with the same sweep and --out) continues a batch that
+was stopped: completed members are kept, a member with a checkpoint.npz continues from it
+(python3 -m run --restart), the others run from the start. Under mpirun every member uses all
+ranks. --set overrides apply
 to every member, after the sweep's own [set]. Exit code 0 if every member completed, 2 for a
 bad sweep, 3 if a member did not complete, 128+n after signal n.
 """
@@ -46,8 +49,34 @@ def member_dir(out: Path, name: str) -> Path:
     return d
 
 
-def run_members(scene_path, scenes, members, out: Path, comm, echo=print):
-    """Run every member; returns a list of result dicts (one per member)."""
+def _resume(d: Path, sc, comm):
+    """For ``--restart``: ("done", summary) for a completed member, ("restart", checkpoint)
+    for one with a checkpoint, (None, None) to run it from the start."""
+    import json
+    from run.output import checkpoint as ckpt
+    state = None
+    if comm.rank == 0:
+        try:
+            s = json.loads((d / "summary.json").read_text())
+        except (OSError, ValueError):
+            s = None
+        if s is not None and s.get("status") == "completed":
+            state = ("done", s)
+        elif (d / ckpt.NAME).is_file():
+            state = ("restart", None)
+    state = comm.bcast(state, root=0)
+    if state is None:
+        return None, None
+    if state[0] == "done":
+        return state
+    header, arrays = ckpt.read(d)
+    ckpt.check_compatible(header, sc, d)
+    return "restart", (header, arrays)
+
+
+def run_members(scene_path, scenes, members, out: Path, comm, echo=print, restart=False):
+    """Run every member; returns a list of result dicts (one per member). ``restart``:
+    keep the completed members, continue those with a checkpoint."""
     from run.process import signals
     from run.process.cli import crash_log, Context
     from run.process.errors import InputError, RunStopped
@@ -65,10 +94,18 @@ def run_members(scene_path, scenes, members, out: Path, comm, echo=print):
                        f"{signals.name(stop_signal)}")
             results.append(res)
             continue
-        echo(f"=== batch member {i + 1}/{len(members)}: {name}")
         r = None
         try:
-            r = Run(sc, d, comm, echo=echo, scene_path=str(scene_path), overwrite=True)
+            how, what = _resume(d, sc, comm) if restart else (None, None)
+            if how == "done":
+                res.update(status="completed", summary=what)
+                echo(f"=== batch member {i + 1}/{len(members)}: {name}: completed before")
+                results.append(res)
+                continue
+            echo(f"=== batch member {i + 1}/{len(members)}: {name}"
+                 + (" (continued from its checkpoint)" if how else ""))
+            r = Run(sc, d, comm, echo=echo, scene_path=str(scene_path), overwrite=True,
+                    restart=what)
             r.execute()
             res["status"] = "completed"
             res["summary"] = r.summary
@@ -151,21 +188,31 @@ def _main(ctx, argv):
     ap.add_argument("--overwrite", action="store_true",
                     help="replace the files of a previous batch in the output folder")
     ap.add_argument("--set", dest="overrides", action="append", default=[])
+    ap.add_argument("--restart", action="store_true",
+                    help="continue the batch in --out: keep completed members, continue "
+                    "stopped ones from their checkpoints")
     a = ap.parse_args(ours)
     sweep = Path(a.sweep)
     scene_path, common, members = load_sweep(sweep)
     scenes = check_members(sweep, scene_path, common, members, a.overrides)
     out = Path(a.out) if a.out else Path("results") / sweep.stem
+    if a.restart and (a.overwrite or not out.is_dir()):
+        from run.process.errors import InputError
+        raise InputError(f"--restart continues the batch in {out}: "
+                         + ("it is not a folder" if not out.is_dir() else
+                            "give no --overwrite with it"))
     from run.__main__ import start_petsc
     start_petsc("gaugeflow-batch", petsc)
     from mpi4py import MPI
     from run import outdir
     from run.process import signals
     ctx.comm = comm = MPI.COMM_WORLD
-    outdir.prepare(out, comm, a.overwrite, outdir.BATCH_FILES, subruns=True)
+    if not a.restart:
+        outdir.prepare(out, comm, a.overwrite, outdir.BATCH_FILES, subruns=True)
     ctx.out = out
     echo = cli.quiet_print if comm.rank == 0 else (lambda *x, **k: None)
-    results, stop_signal = run_members(scene_path, scenes, members, out, comm, echo)
+    results, stop_signal = run_members(scene_path, scenes, members, out, comm, echo,
+                                       restart=a.restart)
     if comm.rank == 0:
         write_report(results, out, f"sweep {sweep.stem}")
         n_ok = sum(r["status"] == "completed" for r in results)

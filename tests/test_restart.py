@@ -226,3 +226,36 @@ def test_a_checkpoint_of_another_scene_is_refused(tmp_path):
     assert len(lines) == 1 and "flow.gauge" in lines[0] and "Traceback" not in r.stderr
     r = cli(entry, ["run/scenes/flat_twist_2d.toml", "--restart", str(out)])
     assert r.returncode == 2 and "surface." in r.stderr
+
+
+def test_batch_restart_continues_only_what_did_not_complete(tmp_path):
+    """SIGTERM during the second of three members; --restart keeps the first, continues the
+    second from its checkpoint (bitwise the uninterrupted batch's) and runs the third."""
+    sweep = tmp_path / "s.toml"
+    sweep.write_text(f'scene = "{ROOT}/run/scenes/flat_twist_1d.toml"\n'
+                     '[set]\n"surface.cells" = [4, 40]\n"time.t_end" = 0.6\n'
+                     '"output.times" = [0.0, 0.3, 0.6]\n"output.plots" = false\n'
+                     '"output.progress" = 1e9\n'
+                     '[vary]\n"time.scheme" = ["euler", "bdf2", "bdf3"]\n')
+    ref, out = tmp_path / "ref", tmp_path / "out"
+    r = cli(["-m", "run.batch"], [str(sweep), "--out", str(ref)])
+    assert r.returncode == 0, r.stderr
+    names = sorted(p.name for p in ref.iterdir() if p.is_dir())
+    assert len(names) == 3
+    p = subprocess.Popen([PY, "-m", "run.batch", str(sweep), "--out", str(out)], cwd=ROOT,
+                         env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    second = out / names[1] / "energy.csv"
+    while p.poll() is None:
+        if second.exists() and rows(second) >= 10:
+            p.send_signal(signal.SIGTERM)
+            break
+        time.sleep(0.002)
+    p.communicate(timeout=300)
+    assert p.returncode == 128 + signal.SIGTERM
+    first = (out / names[0] / "summary.json").stat().st_mtime_ns
+    r = cli(["-m", "run.batch"], [str(sweep), "--out", str(out), "--restart"])
+    assert r.returncode == 0, r.stderr
+    assert "completed before" in r.stdout and "continued from its checkpoint" in r.stdout
+    assert (out / names[0] / "summary.json").stat().st_mtime_ns == first
+    for n in names:
+        same_outputs(ref / n, out / n)
