@@ -47,10 +47,10 @@ def restart_scene(out: Path, scene_path, overrides):
     if scene_path is not None:
         sc = scene_mod.load(scene_path, overrides)
     else:
-        data = copy.deepcopy(header["scene"])
+        data, base = copy.deepcopy(header["scene_given"])
         for a in overrides:
             scene_mod.apply_override(data, a)
-        sc = scene_mod.validate(data)
+        sc = scene_mod.validate(data, base=Path(base) if base else None)
         scene_path = header.get("scene_file")
     ckpt.check_compatible(header, sc, out)
     return sc, (header, arrays), scene_path

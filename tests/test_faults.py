@@ -258,6 +258,41 @@ BAD = [
          module="run.bench", out=None, allow_outside=()),
     Case("compare-not-a-run", ["."], 2, ("not a finished gaugeflow run folder",),
          "compare.load", module="run.compare", out=None),
+    # --- issue 21: checkpoint and restart ---
+    Case("restart-no-such-folder", ["--restart", "out"], 2, ("--restart out", "no such folder"),
+         "checkpoint.read"),
+    Case("restart-folder-without-checkpoint", ["--restart", "out"], 2,
+         ("no checkpoint.npz", "run the scene again"), "checkpoint.read",
+         lambda cwd: _ckpt_run(cwd, ["--set", "output.checkpoint=false"])),
+    Case("restart-empty-folder", ["--restart", "out"], 2, ("no checkpoint.npz", "holds no run"),
+         "checkpoint.read", lambda cwd: (cwd / "out").mkdir()),
+    Case("restart-corrupt-checkpoint", ["--restart", "out"], 2, ("cannot be read", "damaged"),
+         "checkpoint.read: np.load", lambda cwd: _damage(cwd, b"PK\x03\x04" + b"x" * 300)),
+    Case("restart-truncated-checkpoint", ["--restart", "out"], 2, ("cannot be read",),
+         "checkpoint.read: np.load", lambda cwd: _damage(cwd, None)),
+    Case("restart-other-gaugeflow-version", ["--restart", "out"], 2,
+         ("written by gaugeflow 0.0.1", "this is"), "checkpoint.check_compatible",
+         lambda cwd: _edit_header(cwd, gaugeflow="0.0.1")),
+    Case("restart-other-format-version", ["--restart", "out"], 2, ("format version 99",),
+         "checkpoint.read", lambda cwd: _edit_header(cwd, format_version=99)),
+    Case("restart-changes-a-fixed-key", ["--restart", "out", "--set", "flow.gauge=upper"], 2,
+         ("differs from the checkpoint's in flow.gauge", "may change only"),
+         "checkpoint.check_compatible", lambda cwd: _ckpt_run(cwd)),
+    Case("restart-with-another-scene-file", [SCENE2, "--restart", "out"], 2,
+         ("differs from the checkpoint's in", "surface.cells"), "checkpoint.check_compatible",
+         lambda cwd: _ckpt_run(cwd)),
+    Case("restart-another-mesh", ["--restart", "out"], 2, ("the mesh differs",),
+         "restart.Checkpoints.restore_problem: mesh fingerprint", lambda cwd: _mesh_changed(cwd),
+         status="failed", stop="bad-input", allow_outside=("s.toml", "m.msh")),
+    Case("restart-energy-csv-cut", ["--restart", "out"], 2,
+         ("energy.csv does not hold",), "restart.Checkpoints.energy_rows",
+         lambda cwd: _cut_energy_csv(cwd), status="failed", stop="bad-input"),
+    Case("restart-with-overwrite", ["--restart", "out", "--overwrite"], 2,
+         ("give no --out or --overwrite",), "run.__main__: --restart", lambda cwd: _ckpt_run(cwd)),
+    Case("restart-batch-no-folder", ["s.toml", "--restart"], 2,
+         ("--restart continues the batch", "not a folder"), "batch._main: --restart",
+         lambda cwd: sweep(cwd, '[vary]\n"flow.gauge" = ["material"]\n'), module="run.batch",
+         out="bo", allow_outside=("s.toml",)),
 ]
 
 
@@ -675,3 +710,57 @@ def test_batch_member_name_under_mpirun(tmp_path):
             before=lambda cwd: sweep(cwd, '[[member]]\nname = "../../x"\n'))
     check(r, 2, ("member name",), out="a/bo", mpi=True, allow_outside=("s.toml",))
     assert not (r.cwd / "a").exists()
+
+
+# --- issue 21: checkpoint and restart (the BAD cases' preparations) ---
+
+def _ckpt_run(cwd, extra=()):
+    """A finished short run in cwd/out (with its checkpoint.npz, unless extra says not)."""
+    p = subprocess.run([PY, "-m", "run", SCENE1] + FAST + list(extra) + ["--out", "out"],
+                       cwd=cwd, env=env(), capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+
+
+def _damage(cwd, content):
+    _ckpt_run(cwd)
+    f = cwd / "out" / "checkpoint.npz"
+    if content is None:      # cut in the middle
+        content = f.read_bytes()[: f.stat().st_size // 2]
+    f.write_bytes(content)
+
+
+def _edit_header(cwd, **changes):
+    import numpy as np
+    _ckpt_run(cwd)
+    f = cwd / "out" / "checkpoint.npz"
+    with np.load(f) as z:
+        arrays = {k: z[k] for k in z.files}
+    h = json.loads(bytes(arrays["header"]).decode())
+    h.update(changes)
+    arrays["header"] = np.frombuffer(json.dumps(h).encode(), dtype=np.uint8)
+    with open(f, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+def _mesh_changed(cwd):
+    """A mesh-file scene run, then its mesh file moved by one node: the same scene text."""
+    shutil.copy(ROOT / "run/scenes/meshes/capsule.msh", cwd / "m.msh")
+    (cwd / "s.toml").write_text('[surface]\nkind = "mesh"\nfile = "m.msh"\n[field]\n'
+                                'kind = "none"\n[energy]\nkappa = 1.0\n[flow]\n'
+                                'motion = "normal"\n[time]\nt_end = 0.0005\ndt = 1e-4\n'
+                                '[output]\ntimes = [0.0]\nvtk = false\nplots = false\n')
+    p = subprocess.run([PY, "-m", "run", "s.toml", "--out", "out"], cwd=cwd, env=env(),
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    lines = (cwd / "m.msh").read_text().splitlines()
+    i = lines.index("$Nodes") + 4
+    x = lines[i].split()
+    lines[i] = " ".join([repr(float(x[0]) * 1.01)] + x[1:])
+    (cwd / "m.msh").write_text("\n".join(lines) + "\n")
+
+
+def _cut_energy_csv(cwd):
+    _ckpt_run(cwd)
+    f = cwd / "out" / "energy.csv"
+    f.write_text("".join(f.read_text().splitlines(keepends=True)[:-1]))
+

@@ -147,6 +147,7 @@ class Checkpoints:
             "gaugeflow": ckpt.gaugeflow_version(), "written": datetime.datetime.now(
                 datetime.timezone.utc).isoformat(timespec="seconds"),
             "scene": r.scene.as_dict(), "scene_file": r.record.scene_path,
+            "scene_given": list(getattr(r.scene, "given", (r.scene.as_dict(), None))),
             "scene_fingerprint": ckpt.scene_fingerprint(r.scene),
             "mesh_fingerprint": self.mesh_digest, "ranks": r.comm.size,
             "t": loop.state.t, "steps": loop.state.nsteps, "rows": len(r.log.rows),

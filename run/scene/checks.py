@@ -114,6 +114,9 @@ def validate(data: dict, base: Path | None = None) -> Scene:
     scene = Scene.from_tables(out)
     _limits(scene)
     _linear_solver(scene)
+    # the tables as given (and where relative paths are from): what a restart validates
+    # again (a checkpoint keeps them; the filled-in tables do not always validate again)
+    object.__setattr__(scene, "given", (copy.deepcopy(data), str(base) if base else None))
     return scene
 
 
