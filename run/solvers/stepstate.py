@@ -27,9 +27,14 @@ import numpy as np
 from run.solvers.tsshim import shim
 
 
+_FFI = []
+
+
 def _ffi():
-    import cffi
-    return cffi.FFI()
+    if not _FFI:
+        import cffi
+        _FFI.append(cffi.FFI())
+    return _FFI[0]
 
 
 @dataclass
