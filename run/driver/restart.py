@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import datetime
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -96,9 +97,10 @@ class Checkpoints:
             return None
         header = self.restart[0]
         state = dict(header["loop"])
-        sc, old = self.run.scene, header["scene"]
-        if list(sc.output.times) != list(old["output"]["times"]) or \
-                sc.time.t_end != old["time"]["t_end"]:
+        from run import scene as scene_mod
+        given, base = header["scene_given"]
+        sc, old = self.run.scene, scene_mod.validate(given, base=base and Path(base))
+        if sc.output.times != old.output.times or sc.time.t_end != old.time.t_end:
             eps = 1e-12 * sc.time.t_end
             state["snaps"] = sorted(s for s in set(float(x) for x in sc.output.times)
                                     if s > state["t"] + eps)
