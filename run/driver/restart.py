@@ -49,7 +49,7 @@ class Checkpoints:
             except InputError as e:
                 self.enabled = False
                 self.run._warn(f"no checkpoints: {e}")
-        self.keys = ckpt.node_keys(problem.W, problem.mesh)
+        self.keys = ckpt.node_keys(problem.W, problem.mesh, problem.degree)
         self.mesh_digest = ckpt.mesh_fingerprint(problem.mesh)
 
     def restore_problem(self, problem):

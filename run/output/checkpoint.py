@@ -83,7 +83,7 @@ LAYOUT = {("interval", 1): [(0,), (1,)], ("interval", 2): [(0,), (1,), (0, 1)],
           ("triangle", 2): [(0,), (1,), (2,), (1, 2), (0, 2), (0, 1)]}
 
 
-def node_keys(V, mesh) -> np.ndarray:
+def node_keys(V, mesh, degree: int) -> np.ndarray:
     """(nnodes local, 2) int64 keys of V's nodes (owned + ghost), see the module doc."""
     from run.process import compat
     tdim = mesh.topology.dim
@@ -95,7 +95,7 @@ def node_keys(V, mesh) -> np.ndarray:
     im = V.dofmap.index_map
     n = im.size_local + im.num_ghosts
     keys = np.full((n, 2), -1, dtype=np.int64)
-    layout = LAYOUT[(cell, V.ufl_element().degree())]
+    layout = LAYOUT[(cell, degree)]
     dofs = np.array([compat.cell_dofs(V, c) for c in range(ncell)], dtype=np.int64)
     for j, ent in enumerate(layout):
         v = np.sort(verts[:, list(ent)], axis=1)
