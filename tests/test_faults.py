@@ -764,3 +764,29 @@ def _cut_energy_csv(cwd):
     f = cwd / "out" / "energy.csv"
     f.write_text("".join(f.read_text().splitlines(keepends=True)[:-1]))
 
+
+
+# --- issue 21: checkpoint and restart (a full disk) ---
+def test_full_disk_keeps_the_last_whole_checkpoint(tmp_path, small_disk):
+    """The disk fills while the run writes periodic checkpoints (output.checkpoint_every = 5):
+    the run stops with output-error, no temporary file is left, checkpoint.npz is a whole
+    earlier checkpoint (a failed write never replaces it), and the run continues from it
+    elsewhere."""
+    import numpy as np
+    disk = small_disk(150)
+    out = disk / "o"
+    r = run(tmp_path, [SCENE1] + LONG + ["--set", "output.vtk=false", "--set",
+                                         "output.checkpoint_every=5"], out=str(out))
+    assert r.code == 3 and "No space left on device" in r.error_lines[0], r.err
+    readable(out)
+    header = json.loads(bytes(np.load(out / "checkpoint.npz")["header"]).decode())
+    rows = len((out / "energy.csv").read_text().splitlines()) - 1
+    assert 0 < header["rows"] <= rows
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    t = header["t"]
+    r2 = subprocess.run([PY, "-m", "run", "--restart", str(copy), "--set",
+                         f"time.t_end={t + 0.005!r}"], cwd=tmp_path, env=env(),
+                        capture_output=True, text=True, timeout=300)
+    assert r2.returncode == 0, r2.stderr
+    assert json.loads((copy / "summary.json").read_text())["status"] == "completed"

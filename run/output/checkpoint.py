@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import io
 import json
 import os
 import zipfile
@@ -166,9 +167,11 @@ def write(folder, comm, header: dict, keys: np.ndarray, vecs: dict, bs: int,
 def _atomic_npz(folder, arrays: dict) -> bool:
     target = folder.path / NAME
     tmp = folder.path / f".{NAME}.{os.getpid()}.tmp"
+    buf = io.BytesIO()       # (zipped in memory: a zip file cut by a full disk raises
+    np.savez(buf, **arrays)  # again when it is garbage-collected)
     try:
         with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
+            fh.write(buf.getbuffer())
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, target)
