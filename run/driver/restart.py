@@ -67,6 +67,10 @@ class Checkpoints:
         y.x.scatter_forward()
         for cst, (target, modulus) in zip(problem.constraints, header["constraints"]):
             cst.target, cst.modulus = target, modulus
+        # the velocities (V_m, the observer's V_o, the normal's rate) enter the residual with
+        # the values of the last row's measurement (run.driver.timeloop: energy_law after
+        # every accepted step): measure them again at the same state
+        problem.energy_law()
 
     def energy_rows(self, columns) -> list[dict]:
         """energy.csv's rows up to the checkpoint (every rank: the loop and its checks read

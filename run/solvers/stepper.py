@@ -64,6 +64,7 @@ class TimeStepper:
         self._stepped = False      # a step was tried since the mark
         self.checkpointing = False  # set by the run: mark the boundaries
         self._P_at = None          # (x, xdot, shift) of the last assembly of P
+        self._P_first = None       # (x, xdot, shift) of the first factored matrix
         # the constraints' dense rank-one part, applied on top of the assembled Jacobian and
         # put into its LU preconditioner by the Woodbury identity (the matrix-free operator
         # differences the whole residual, constraints included)
@@ -249,6 +250,8 @@ class TimeStepper:
             return True
         A = self.J_mat
         self.p.assemble_jacobian(A)
+        if P == A and self._P_first is None:
+            self._P_first = (x.copy(), xdot.copy(), float(shift))   # (the LU's analysis)
         if self.rank_one is not None:
             self.rank_one.update(self.p.mobility_value, self.p.constraints)
             J.assemble()   # (the shell: bumps its state so that the solver sees the new A)
@@ -262,6 +265,8 @@ class TimeStepper:
 
     def _P_built(self, x, xdot, shift):
         """Keep where P was assembled: a restart assembles it there again (stepstate)."""
+        if self._P_first is None:
+            self._P_first = (x.copy(), xdot.copy(), float(shift))
         if self._P_at is None:
             self._P_at = (x.duplicate(), xdot.duplicate(), 0.0)
         x.copy(self._P_at[0])
@@ -295,6 +300,10 @@ class TimeStepper:
         if self._P_at is not None:
             vecs["P_x"], vecs["P_xdot"] = self._P_at[0], self._P_at[1]
             header["P_shift"] = self._P_at[2]
+        header["P_first_shift"] = None
+        if self._P_first is not None:
+            vecs["P_first_x"], vecs["P_first_xdot"] = self._P_first[0], self._P_first[1]
+            header["P_first_shift"] = self._P_first[2]
         return header, vecs
 
     def resume(self, header: dict, vecs: dict):
@@ -304,14 +313,36 @@ class TimeStepper:
         stepstate.restore(self.ts, header["ts"], vecs)
         self.refresh.set_state(list(header["refresh"]))
         self.tangled_iterates = int(header["tangled_iterates"])
+        if header.get("P_first_shift") is not None:
+            self._replay_analysis(vecs["P_first_x"], vecs["P_first_xdot"],
+                                  header["P_first_shift"])
         if header["P_shift"] is not None and self.P_mat is not None:
-            self._load(vecs["P_x"], vecs["P_xdot"])
-            self.p.shift.value = header["P_shift"]
-            self.p.update_constraints()
-            self.p.assemble_jacobian(self.P_mat)
+            self._assemble_at(self.P_mat, vecs["P_x"], vecs["P_xdot"], header["P_shift"])
             self._P_built(vecs["P_x"], vecs["P_xdot"], header["P_shift"])
         self._load(self.x)
         self.remember()
+
+    def _assemble_at(self, M, x, xdot, shift):
+        self._load(x, xdot)
+        self.p.shift.value = shift
+        self.p.update_constraints()
+        self.p.assemble_jacobian(M)
+
+    def _replay_analysis(self, x, xdot, shift):
+        """Factor the first factored matrix again: a direct solver's analysis (MUMPS: the
+        ordering, and the permutation and scaling it computes from the values) is done at
+        the first factorization and kept for the run; every later factorization of the
+        same pattern is numerical only. Without this the restarted run's analysis would be
+        of another matrix, and its factors differ at round-off."""
+        M = self.P_mat if self.P_mat is not None else self.J_mat
+        self._assemble_at(M, x, xdot, shift)
+        self._P_first = (x.copy(), xdot.copy(), float(shift))
+        pc = self.woodbury.inner if self.woodbury is not None else \
+            self.ts.getSNES().getKSP().getPC()
+        if pc.getType() not in ("lu", "cholesky"):
+            return
+        pc.setOperators(M, M)
+        pc.setUp()
 
     # -- stepping -----------------------------------------------------------------------------
     def step(self, t: float):
