@@ -24,6 +24,10 @@ from run.process.errors import InputError
 STOPS = ("signal", "time-limit", "output-error", "max-steps")
 
 
+def _mass_systems(problem) -> list:
+    return [problem.mass, problem.mass_V, problem.mass_f]
+
+
 class Checkpoints:
     """``run``: the run.driver.run.Run; ``restart``: (header, arrays) of the checkpoint it
     continues from, or None."""
@@ -67,6 +71,10 @@ class Checkpoints:
         y.x.scatter_forward()
         for cst, (target, modulus) in zip(problem.constraints, header["constraints"]):
             cst.target, cst.modulus = target, modulus
+        # a mass solve whose CG failed once is LU for the rest of the run
+        for m, direct in zip(_mass_systems(problem), header.get("mass_direct", [])):
+            if m is not None and direct and not m.direct:
+                m.use_lu()
         # the velocities (V_m, the observer's V_o, the normal's rate) enter the residual with
         # the values of the last row's measurement (run.driver.timeloop: energy_law after
         # every accepted step): measure them again at the same state
@@ -159,6 +167,7 @@ class Checkpoints:
             "t": loop.state.t, "steps": loop.state.nsteps, "rows": len(r.log.rows),
             "loop": loop.state.header(), "stepper": st_header,
             "constraints": [[c.target, c.modulus] for c in r.problem.constraints],
+            "mass_direct": [m is not None and m.direct for m in _mass_systems(r.problem)],
             "warnings": list(r.warnings), "restarts": r.restarts,
         }
         extra = {}

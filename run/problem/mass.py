@@ -52,9 +52,19 @@ class MassSystem:
         x = compat.petsc_vec(out)
         ksp.solve(b, x)
         if ksp.getConvergedReason() < 0 and ksp.getType() != "preonly":
-            ksp.setType("preonly")
-            ksp.getPC().setType("lu")
-            if petsc_options.lu_solver_type():
-                ksp.getPC().setFactorSolverType(petsc_options.lu_solver_type())
+            self.use_lu()
             ksp.solve(b, x)
         out.x.scatter_forward()
+
+    @property
+    def direct(self) -> bool:
+        """The solve is LU (after a failed CG, or by the options): part of a checkpoint."""
+        return self.ksp.getType() == "preonly"
+
+    def use_lu(self):
+        """The direct solve, for this and every later solve."""
+        ksp = self.ksp
+        ksp.setType("preonly")
+        ksp.getPC().setType("lu")
+        if petsc_options.lu_solver_type():
+            ksp.getPC().setFactorSolverType(petsc_options.lu_solver_type())
