@@ -82,8 +82,8 @@ def _main(ctx, argv):
         out = Path(args.restart)
         sc, restart, args.scene = restart_scene(out, args.scene, args.overrides)
     elif args.scene is None:
-        raise InputError("no scene file given (python3 -m run SCENE.toml, or --restart OUT; "
-                         "see python3 -m run --help)")
+        raise InputError("the following arguments are required: scene (a scene file, or "
+                         "--restart OUT to continue a run; see python3 -m run --help)")
     else:
         sc = scene_mod.load(args.scene, args.overrides)     # all checks before PETSc starts
         out = Path(args.out) if args.out else Path("results") / Path(args.scene).stem
