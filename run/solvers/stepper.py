@@ -29,10 +29,11 @@ from run.process.errors import InputError, RunStopped
 from run.solvers.jacobian import RankOne, Refresh, reuse_interval
 from run.solvers.linear import DIFFERENTIAL
 from run.solvers.options import stepper_options
+from run.solvers import stepstate
 from run.solvers import woodbury
 
 
-class TimeStepper:
+class TimeStepper(stepstate.Checkpointable):
     """PETSc TS on the residual and Jacobian of a GradientFlow (run.problem): ``scheme``
     (run.solvers.schemes), the first step ``dt``, adaptivity with its tolerances and step
     bounds, ``matrix_free`` (GMRES on finite differences of the residual, preconditioned by
@@ -60,11 +61,7 @@ class TimeStepper:
         # the reused (or geometry-frozen) preconditioner: the Jacobian's sparsity, own values
         self.P_mat = p.create_jacobian() if self.reuse > 1 or self.matrix_free else None
         self._good = None
-        self._mark = None          # run.solvers.stepstate.TSMark at the loop's boundary
-        self._stepped = False      # a step was tried since the mark
-        self.checkpointing = False  # set by the run: mark the boundaries
-        self._P_at = None          # (x, xdot, shift) of the last assembly of P
-        self._P_first = None       # (x, xdot, shift) of the first factored matrix
+        self.init_boundary()
         # the constraints' dense rank-one part, applied on top of the assembled Jacobian and
         # put into its LU preconditioner by the Woodbury identity (the matrix-free operator
         # differences the whole residual, constraints included)
@@ -262,87 +259,6 @@ class TimeStepper:
             self._P_built(x, xdot, shift)
         self.timings["assemble_J"] += time.perf_counter() - t0
         return True
-
-    def _P_built(self, x, xdot, shift):
-        """Keep where P was assembled: a restart assembles it there again (stepstate)."""
-        if self._P_first is None:
-            self._P_first = (x.copy(), xdot.copy(), float(shift))
-        if self._P_at is None:
-            self._P_at = (x.duplicate(), xdot.duplicate(), 0.0)
-        x.copy(self._P_at[0])
-        xdot.copy(self._P_at[1])
-        self._P_at = (self._P_at[0], self._P_at[1], float(shift))
-
-    # -- checkpoints (run.solvers.stepstate) -------------------------------------------------
-    def mark(self):
-        """At the top of the time loop (a step boundary): what a checkpoint would hold."""
-        if not self.checkpointing:
-            return
-        from run.solvers import stepstate
-        self._stepped = False
-        self._mark = stepstate.mark(self.ts)
-        self._mark_its = self.ts.getSNES().getKSP().getIterationNumber()
-        self._mark_tangled = self.tangled_iterates
-
-    def boundary_state(self, rewind: bool) -> tuple[dict, dict]:
-        """(header, vectors) of the last marked boundary; ``rewind``: a failed step came
-        after it (the run is stopping), undo what it did to the TS first."""
-        from run.solvers import stepstate
-        m = self._mark
-        if rewind and self._stepped:
-            stepstate.rewind(self.ts, m)
-            self._stepped = False
-        self.restore()
-        vecs = stepstate.history(self.ts, m)
-        vecs["y"] = self.x
-        header = {"ts": m.header(), "refresh": self.refresh.state(self._mark_its),
-                  "tangled_iterates": self._mark_tangled, "P_shift": None}
-        if self._P_at is not None:
-            vecs["P_x"], vecs["P_xdot"] = self._P_at[0], self._P_at[1]
-            header["P_shift"] = self._P_at[2]
-        header["P_first_shift"] = None
-        if self._P_first is not None:
-            vecs["P_first_x"], vecs["P_first_xdot"] = self._P_first[0], self._P_first[1]
-            header["P_first_shift"] = self._P_first[2]
-        return header, vecs
-
-    def resume(self, header: dict, vecs: dict):
-        """Continue from a boundary written by ``boundary_state`` (same scene and scheme)."""
-        from run.solvers import stepstate
-        vecs["y"].copy(self.x)
-        stepstate.restore(self.ts, header["ts"], vecs)
-        self.refresh.set_state(list(header["refresh"]))
-        self.tangled_iterates = int(header["tangled_iterates"])
-        if header.get("P_first_shift") is not None:
-            self._replay_analysis(vecs["P_first_x"], vecs["P_first_xdot"],
-                                  header["P_first_shift"])
-        if header["P_shift"] is not None and self.P_mat is not None:
-            self._assemble_at(self.P_mat, vecs["P_x"], vecs["P_xdot"], header["P_shift"])
-            self._P_built(vecs["P_x"], vecs["P_xdot"], header["P_shift"])
-        self._load(self.x)
-        self.remember()
-
-    def _assemble_at(self, M, x, xdot, shift):
-        self._load(x, xdot)
-        self.p.shift.value = shift
-        self.p.update_constraints()
-        self.p.assemble_jacobian(M)
-
-    def _replay_analysis(self, x, xdot, shift):
-        """Factor the first factored matrix again: a direct solver's analysis (MUMPS: the
-        ordering, and the permutation and scaling it computes from the values) is done at
-        the first factorization and kept for the run; every later factorization of the
-        same pattern is numerical only. Without this the restarted run's analysis would be
-        of another matrix, and its factors differ at round-off."""
-        M = self.P_mat if self.P_mat is not None else self.J_mat
-        self._assemble_at(M, x, xdot, shift)
-        self._P_first = (x.copy(), xdot.copy(), float(shift))
-        pc = self.woodbury.inner if self.woodbury is not None else \
-            self.ts.getSNES().getKSP().getPC()
-        if pc.getType() not in ("lu", "cholesky"):
-            return
-        pc.setOperators(M, M)
-        pc.setUp()
 
     # -- stepping -----------------------------------------------------------------------------
     def step(self, t: float):

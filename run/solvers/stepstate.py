@@ -22,8 +22,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from run.solvers.tsshim import shim
 
 
@@ -136,5 +134,93 @@ def restore(ts, header: dict, vectors: dict):
                 lib.gf_theta_vec(ts.handle, which, vectors[name].handle, 1)
 
 
-def as_array(v) -> np.ndarray:
-    return np.array(v.getArray(readonly=True), copy=True)
+class Checkpointable:
+    """The time stepper's part of a checkpoint (run.solvers.stepper.TimeStepper inherits
+    it): marking boundaries, the boundary's state, continuing from one, and where the
+    preconditioner was assembled."""
+
+    def init_boundary(self):
+        self._mark = None           # TSMark at the loop's boundary
+        self._stepped = False       # a step was tried since the mark
+        self.checkpointing = False  # set by the run: mark the boundaries
+        self._P_at = None           # (x, xdot, shift) of the last assembly of P
+        self._P_first = None        # (x, xdot, shift) of the first factored matrix
+
+    def _P_built(self, x, xdot, shift):
+        """Keep where P was assembled: a restart assembles it there again (stepstate)."""
+        if self._P_first is None:
+            self._P_first = (x.copy(), xdot.copy(), float(shift))
+        if self._P_at is None:
+            self._P_at = (x.duplicate(), xdot.duplicate(), 0.0)
+        x.copy(self._P_at[0])
+        xdot.copy(self._P_at[1])
+        self._P_at = (self._P_at[0], self._P_at[1], float(shift))
+
+    # -- checkpoints (run.solvers.stepstate) -------------------------------------------------
+    def mark(self):
+        """At the top of the time loop (a step boundary): what a checkpoint would hold."""
+        if not self.checkpointing:
+            return
+        self._stepped = False
+        self._mark = mark(self.ts)
+        self._mark_its = self.ts.getSNES().getKSP().getIterationNumber()
+        self._mark_tangled = self.tangled_iterates
+
+    def boundary_state(self, undo: bool) -> tuple[dict, dict]:
+        """(header, vectors) of the last marked boundary; ``undo``: a failed step came
+        after it (the run is stopping), undo what it did to the TS first (rewind)."""
+        m = self._mark
+        if undo and self._stepped:
+            rewind(self.ts, m)
+            self._stepped = False
+        self.restore()
+        vecs = history(self.ts, m)
+        vecs["y"] = self.x
+        header = {"ts": m.header(), "refresh": self.refresh.state(self._mark_its),
+                  "tangled_iterates": self._mark_tangled, "P_shift": None}
+        if self._P_at is not None:
+            vecs["P_x"], vecs["P_xdot"] = self._P_at[0], self._P_at[1]
+            header["P_shift"] = self._P_at[2]
+        header["P_first_shift"] = None
+        if self._P_first is not None:
+            vecs["P_first_x"], vecs["P_first_xdot"] = self._P_first[0], self._P_first[1]
+            header["P_first_shift"] = self._P_first[2]
+        return header, vecs
+
+    def resume(self, header: dict, vecs: dict):
+        """Continue from a boundary written by ``boundary_state`` (same scene and scheme)."""
+        vecs["y"].copy(self.x)
+        restore(self.ts, header["ts"], vecs)
+        self.refresh.set_state(list(header["refresh"]))
+        self.tangled_iterates = int(header["tangled_iterates"])
+        if header.get("P_first_shift") is not None:
+            self._replay_analysis(vecs["P_first_x"], vecs["P_first_xdot"],
+                                  header["P_first_shift"])
+        if header["P_shift"] is not None and self.P_mat is not None:
+            self._assemble_at(self.P_mat, vecs["P_x"], vecs["P_xdot"], header["P_shift"])
+            self._P_built(vecs["P_x"], vecs["P_xdot"], header["P_shift"])
+        self._load(self.x)
+        self.remember()
+
+    def _assemble_at(self, M, x, xdot, shift):
+        self._load(x, xdot)
+        self.p.shift.value = shift
+        self.p.update_constraints()
+        self.p.assemble_jacobian(M)
+
+    def _replay_analysis(self, x, xdot, shift):
+        """Factor the first factored matrix again: a direct solver's analysis (MUMPS: the
+        ordering, and the permutation and scaling it computes from the values) is done at
+        the first factorization and kept for the run; every later factorization of the
+        same pattern is numerical only. Without this the restarted run's analysis would be
+        of another matrix, and its factors differ at round-off."""
+        M = self.P_mat if self.P_mat is not None else self.J_mat
+        self._assemble_at(M, x, xdot, shift)
+        self._P_first = (x.copy(), xdot.copy(), float(shift))
+        pc = self.woodbury.inner if self.woodbury is not None else \
+            self.ts.getSNES().getKSP().getPC()
+        if pc.getType() not in ("lu", "cholesky"):
+            return
+        pc.setOperators(M, M)
+        pc.setUp()
+
