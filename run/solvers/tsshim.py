@@ -6,10 +6,11 @@ solutions used by its local error estimate.
 Why C: TS_BDF and TS_Theta are private structs of PETSc's bdf.c and theta.c (not in any
 header), and the counters of struct _p_TS (tsimpl.h) have no setters; restarting with
 TSRestartStep would discard the history and change the steps that follow (docs/checkpoint.md).
-The layouts below are the prefixes of those structs up to the last field used; they are the
-same in PETSc 3.18.5 (Debian 12) and 3.22.5 (Debian 13), checked against both sources, and
-``LAYOUTS`` names the versions they were checked for (another version is refused: a
-checkpoint cannot then be written or read, with one line that says so). The _p_TS fields
+The layouts below are the prefixes of those structs up to the last field used; the two
+struct definitions are textually the same in every PETSc release from 3.18.0 to 3.22.5
+(Debian 12 has 3.18.5, Debian 13 3.22.5; the step semantics the rewind relies on were read
+in those two), and ``LAYOUTS`` names the versions they were checked for (another version is
+refused: the run then has no checkpoints, with a warning that says so). The _p_TS fields
 come from the installed private header, so their offsets are the compiler's.
 
 The shim is compiled once per PETSc version with cffi (like FFCx's forms) into the JIT cache
