@@ -178,7 +178,7 @@ def shim():
     if ver[:2] not in LAYOUTS:
         raise InputError(f"checkpoints are not available with PETSc {'.'.join(map(str, ver))}: "
                          "the TS history layouts were checked for PETSc 3.18-3.22 only "
-                         "(run/solvers/tsshim.py); set output.checkpoint_every = 0 to run "
+                         "(run/solvers/tsshim.py); set output.checkpoint = false to run "
                          "without them")
     from run.process import jitcache
     tag = hashlib.sha256((CDEF + SOURCE + repr(ver)).encode()).hexdigest()[:12]
@@ -209,7 +209,7 @@ def _compile(folder: Path, name: str):
         import cffi
     except ImportError:
         raise InputError("checkpoints need python3-cffi (apt install python3-cffi), or set "
-                         "output.checkpoint_every = 0 to run without them") from None
+                         "output.checkpoint = false to run without them") from None
     inc, libdirs = _build_dirs()
     ffi = cffi.FFI()
     ffi.cdef(CDEF)
@@ -225,7 +225,7 @@ def _compile(folder: Path, name: str):
         raise InputError(f"cannot compile the checkpoint shim (run/solvers/tsshim.py) in "
                          f"{tmp}: {type(e).__name__}: {str(e).splitlines()[0][:160] if str(e) else ''}"
                          "; install a C compiler and PETSc's headers (gcc, petsc-dev), or set "
-                         "output.checkpoint_every = 0 to run without checkpoints") from None
+                         "output.checkpoint = false to run without checkpoints") from None
     for f in tmp.glob(f"{name}.*.so"):
         os.replace(f, folder / f.name)
     import shutil
