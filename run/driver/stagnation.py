@@ -72,6 +72,16 @@ class Stagnation(StateCheck):
                           f"limits.max_steps_ahead = {self.ahead} x the {self.n} taken",
                           "set limits.max_steps_ahead = 0 if the run really needs these steps")
 
+    def state(self) -> dict:
+        """What a checkpoint keeps (the block's wall clock starts again on a restart: it
+        only feeds the estimate of the hours left)."""
+        return {"n": self.n, "at_floor": self.at_floor, "block_t": self.block_start[0],
+                "pace": self.pace}
+
+    def restore(self, state: dict):
+        self.n, self.at_floor, self.pace = state["n"], state["at_floor"], state["pace"]
+        self.block_start = (state["block_t"], self.clock())
+
     def _stop(self, step, what: str, escape: str) -> RunStopped:
         tm = self.tm
         if self.error_control == "all":

@@ -73,6 +73,13 @@ class SteadyWatch:
         self.above = 0.0        # the last time at which the rate was at or above tol
         self.quiet = []         # times of the steps below tol since then
 
+    def state(self) -> dict:
+        """What a checkpoint keeps."""
+        return {"above": self.above, "quiet": list(self.quiet)}
+
+    def restore(self, state: dict):
+        self.above, self.quiet = state["above"], list(state["quiet"])
+
     def see(self, row: dict, E0: float) -> SteadyState | None:
         t = row["t"]
         r = relative_rate(row, E0)

@@ -4,10 +4,12 @@ snapshots, landing exactly on their times."""
 from __future__ import annotations
 
 import time
+from dataclasses import asdict, dataclass, field
 
 from run.driver import checks as checks_mod
 from run.driver.checks import RETRY, Step
 from run.driver.steady import SteadyWatch
+from run.driver.stagnation import Stagnation
 
 BASE_COLUMNS = ["t", "dt", "energy", "dissipation", "rate_predicted", "rate_measured",
                 "rate_predicted_step", "gauge_rate"]
@@ -32,6 +34,31 @@ def landing_step(dt_try: float, remaining: float) -> float:
     if remaining < 2 * dt_try:
         return remaining / 2
     return dt_try
+
+
+@dataclass
+class LoopState:
+    """The time loop's own state at a step boundary (what a checkpoint holds of it): t, the
+    prescribed step (``nominal``, without adaptivity), the steps taken, the stepper's
+    counters at the last row, the snapshot times still to come, E0, the steps undone by
+    the energy control, limits.max_steps's count and the stagnation and steady-state
+    watchers' state."""
+
+    t: float = 0.0
+    nominal: float = 0.0
+    nsteps: int = 0
+    prev_newton: int = 0
+    prev_rej: int = 0
+    snaps: list = field(default_factory=list)
+    E0: float | None = None
+    energy_rejections: int = 0
+    max_steps_count: int = 0
+    #: the watchers' own state: run.driver.stagnation.Stagnation's and run.driver.steady's
+    stagnation: dict | None = None
+    steady_watch: dict | None = None
+
+    def header(self) -> dict:
+        return asdict(self)
 
 
 class TimeLoop:
@@ -126,23 +153,37 @@ class TimeLoop:
                 return verdict
         return None
 
-    def run(self):
-        """Step to t_end (raises the RunStopped of a check, a signal or a failed write)."""
+    def run(self, resume: dict | None = None, checkpoint=None):
+        """Step to t_end (raises the RunStopped of a check, a signal or a failed write).
+        ``resume``: a LoopState's header to continue from (a restart); ``checkpoint()``
+        writes a checkpoint at the boundary marked last (called when one is due)."""
         sc, p, st = self.scene, self.problem, self.stepper
         tm, outp = sc.time, sc.output
         t_end, eps = tm.t_end, self.eps
-        snaps = sorted(set(float(x) for x in outp.times))
         ts = st.ts
-        self._start(snaps)
+        self._maxsteps = next((c for c in self.state_checks
+                               if isinstance(c, checks_mod.MaxSteps)), None)
+        self._stagnation = next((c for c in self.state_checks if isinstance(c, Stagnation)),
+                                None)
+        if resume is None:
+            snaps = sorted(set(float(x) for x in outp.times))
+            self._start(snaps)
+            ls = LoopState(nominal=tm.dt, snaps=snaps, E0=self.E0)  # nominal: the
+            # prescribed step when adaptivity is off
+        else:
+            ls = LoopState(**resume)
+            self.E0, self.energy_rejections, self.t = ls.E0, ls.energy_rejections, ls.t
+            self._resume_watchers(ls)
+        self.state = ls
+        st.mark()
         t_loop = time.perf_counter()
         last_print = -1e9
-        nsteps = 0
-        prev_newton = prev_rej = 0
-        nominal = tm.dt  # the prescribed step when adaptivity is off
-        t = 0.0
-        while t < t_end - eps:
-            self.sync()
-            dt_try = ts.getTimeStep() if tm.adaptive else nominal
+        snaps = ls.snaps
+        while ls.t < t_end - eps:
+            t = ls.t
+            if self.sync() and checkpoint is not None:
+                checkpoint()
+            dt_try = ts.getTimeStep() if tm.adaptive else ls.nominal
             dt_try = min(dt_try, tm.dt_max)
             target = snaps[0] if snaps else t_end
             dt_try = landing_step(dt_try, target - t)
@@ -161,34 +202,42 @@ class TimeLoop:
                 ts.rollBack()
                 st.restore()
                 self.energy_rejections += 1
-                nominal = dt / 2
+                ls.energy_rejections = self.energy_rejections
+                ls.nominal = dt / 2
                 ts.setTimeStep(dt / 2)
+                self._keep(ls)
+                st.mark()
                 continue
             if verdict is not None:
                 raise verdict
             c = st.counters()
             law = p.energy_law()
             row = self._row(step.t_new, dt, E_new, law, self.log.last,
-                            c["newton_iterations"] - prev_newton,
-                            c["rejected_steps"] - prev_rej, step.orientation[0])
-            prev_newton, prev_rej = c["newton_iterations"], c["rejected_steps"]
+                            c["newton_iterations"] - ls.prev_newton,
+                            c["rejected_steps"] - ls.prev_rej, step.orientation[0])
+            ls.prev_newton, ls.prev_rej = c["newton_iterations"], c["rejected_steps"]
             self._accept(row)
-            t = self.t = step.t_new
-            nsteps += 1
-            if nsteps == 1:
+            t = ls.t = self.t = step.t_new
+            ls.nsteps += 1
+            if ls.nsteps == 1:
                 self._unused_options()
-            nominal = min(nominal * tm.growth, tm.dt_max)
+            ls.nominal = min(ls.nominal * tm.growth, tm.dt_max)
             steady = self._steady_watch.see(row, self.E0) if self._steady_watch else None
             if snaps and t >= snaps[0] - eps:
                 self.snapshots.snapshot(snaps.pop(0), E_new["energy"])
             elif steady is not None:
                 self.snapshots.snapshot(t, E_new["energy"])   # (the final state, as at t_end)
+            self._keep(ls)
+            st.mark()
+            clock = getattr(self.sync, "clock", None)
+            if clock is not None:
+                clock.steps += 1
             now = time.perf_counter()
             if now - last_print >= outp.progress or t >= t_end - eps or steady is not None:
                 last_print = now
                 self.echo(f"  t={t:<10.5g} dt={dt:<9.3g} E={E_new['energy']:<12.6g} "
                           f"dE/dt={row['rate_measured']:<11.4g} pred={law['rate_predicted']:<11.4g}"
-                          f" steps={nsteps} newton={c['newton_iterations']} "
+                          f" steps={ls.nsteps} newton={c['newton_iterations']} "
                           f"wall={now - t_loop:.1f}s")
             if steady is not None:
                 self.steady = steady      # (the entry point's last line says it)
@@ -201,6 +250,24 @@ class TimeLoop:
                       "over the run (E(end) - E(0) against the integrated predicted rate): the "
                       "steps are too large for the dynamics; the result is not accurate in "
                       "time (use time.adaptive = true or smaller steps)")
+
+    def _keep(self, ls: LoopState):
+        """The watchers' state into ``ls`` at a step boundary (a checkpoint written at the
+        next one holds it, so that a restart stops where the uninterrupted run would)."""
+        if self._maxsteps is not None:
+            ls.max_steps_count = self._maxsteps.n
+        if self._stagnation is not None:
+            ls.stagnation = self._stagnation.state()
+        if self._steady_watch is not None:
+            ls.steady_watch = self._steady_watch.state()
+
+    def _resume_watchers(self, ls: LoopState):
+        if self._maxsteps is not None:
+            self._maxsteps.n = ls.max_steps_count
+        if self._stagnation is not None and ls.stagnation is not None:
+            self._stagnation.restore(ls.stagnation)
+        if self._steady_watch is not None and ls.steady_watch is not None:
+            self._steady_watch.restore(ls.steady_watch)
 
     def _unused_options(self):
         """PETSc options under the prefix that nothing read (typos): said, not ignored."""

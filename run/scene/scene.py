@@ -114,6 +114,7 @@ class TimeSection:
     rtol: float
     atol: float
     steady_tol: float
+    limit: float
 
 
 @dataclass(frozen=True)
@@ -138,6 +139,9 @@ class OutputSection:
     progress: float
     tangle_tol: float
     min_angle: float
+    checkpoint: bool
+    checkpoint_every: int
+    checkpoint_minutes: float
 
 
 @dataclass(frozen=True)

@@ -28,11 +28,12 @@ from run.process import signals
 from run.process.errors import InputError, RunStopped
 from run.solvers.jacobian import RankOne, Refresh, reuse_interval
 from run.solvers.linear import DIFFERENTIAL
+from run.solvers import stepstate
 from run.solvers.options import overridden_option, scheme_used, stepper_options
 from run.solvers import woodbury
 
 
-class TimeStepper:
+class TimeStepper(stepstate.Checkpointable):
     """PETSc TS on the residual and Jacobian of a GradientFlow (run.problem): ``scheme``
     (run.solvers.schemes), the first step ``dt``, adaptivity with its tolerances and step
     bounds, ``matrix_free`` (GMRES on finite differences of the residual, preconditioned by
@@ -60,6 +61,7 @@ class TimeStepper:
         # the reused (or geometry-frozen) preconditioner: the Jacobian's sparsity, own values
         self.P_mat = p.create_jacobian() if self.reuse > 1 or self.matrix_free else None
         self._good = None
+        self.init_boundary()
         # the constraints' dense rank-one part, applied on top of the assembled Jacobian and
         # put into its LU preconditioner by the Woodbury identity (the matrix-free operator
         # differences the whole residual, constraints included)
@@ -245,10 +247,13 @@ class TimeStepper:
                 J.assemble()   # MFFD: takes the current state as its base point
             if self.refresh(ts, shift):
                 self.p.assemble_jacobian(P)
+                self._P_built(x, xdot, shift)
             self.timings["assemble_J"] += time.perf_counter() - t0
             return True
         A = self.J_mat
         self.p.assemble_jacobian(A)
+        if P == A and self._P_first is None:
+            self._P_first = (x.copy(), xdot.copy(), float(shift))   # (the LU's analysis)
         if self.rank_one is not None:
             self.rank_one.update(self.p.mobility_value, self.p.constraints)
             J.assemble()   # (the shell: bumps its state so that the solver sees the new A)
@@ -256,6 +261,7 @@ class TimeStepper:
             # re-assembling bumps P's state, so PETSc refactors it; otherwise the factorization
             # of the old P is reused as the preconditioner of GMRES on the exact Jacobian J
             self.p.assemble_jacobian(P)
+            self._P_built(x, xdot, shift)
         self.timings["assemble_J"] += time.perf_counter() - t0
         return True
 
@@ -263,6 +269,7 @@ class TimeStepper:
     def step(self, t: float):
         """One accepted TS step (PETSc retries failed solves with smaller steps); returns
         TS's converged reason (< 0: no step could be taken)."""
+        self._stepped = True
         first = self._start_up and self.ts.getStepNumber() == 0    # (again after a rollback)
         if first:
             self._measure(every_block=False)
