@@ -276,3 +276,23 @@ def test_batch_restart_continues_only_what_did_not_complete(tmp_path):
     assert (out / names[0] / "summary.json").stat().st_mtime_ns == first
     for n in names:
         same_outputs(ref / n, out / n)
+
+
+def test_steady_stop_after_a_restart_is_where_the_uninterrupted_run_stops(tmp_path):
+    """time.steady_tol's window (the quiet steps since t/2) is part of the checkpoint: a run
+    stopped by limits.max_steps inside that window and continued stops as steady at the same
+    step, with the same energy.csv (a fresh window would need STEPS more quiet steps)."""
+    args = ["run/scenes/flat_twist_1d.toml", "--set", "surface.cells=[4,40]", "--set",
+            "time.t_end=1e9", "--set", "time.steady_tol=1e-6", "--set", "output.vtk=false",
+            "--set", "output.times=[0.0]"] + QUIET
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert cli(["-m", "run"], args + ["--out", str(a)]).returncode == 0
+    sa = json.loads((a / "summary.json").read_text())
+    assert sa["stop"]["kind"] == "steady", sa["stop"]
+    n = rows(a / "energy.csv") - 1
+    r = cli(["-m", "run"], args + ["--out", str(b), "--set", f"limits.max_steps={n - 3}"])
+    assert r.returncode == 3, r.stderr
+    _restart(["-m", "run"], b, "--set", "limits.max_steps=100000")
+    sb = json.loads((b / "summary.json").read_text())
+    assert sb["stop"]["kind"] == "steady" and sb["steady"] == sa["steady"], (sa, sb)
+    assert filecmp.cmp(a / "energy.csv", b / "energy.csv", shallow=False)
