@@ -272,10 +272,6 @@ def state_checks(scene, problem, diagnosis: Diagnosis, eps: float) -> list[State
     checks = [StepSize(scene.time.dt_min, eps, diagnosis),
               StateIsSound(scene.output.tangle_tol, problem.has("q"), diagnosis),
               MaxSteps(scene.limits.max_steps)]
-    if scene.time.adaptive:
-        from run.driver.stagnation import Stagnation    # (it builds on StateCheck)
-        checks.append(Stagnation(scene.time, scene.error_control,
-                                 scene.limits.max_steps_ahead))
     moving = problem.has("u")
     if problem.geo.codim == 1 and moving and scene.output.min_angle > 0:
         checks.append(MeshQuality(problem, scene.output.min_angle))

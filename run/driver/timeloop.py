@@ -78,6 +78,9 @@ class TimeLoop:
         self.sync, self.echo, self.warn = sync, echo, warn
         self.eps = 1e-12 * scene.time.t_end
         self.state_checks = checks_mod.state_checks(scene, problem, diagnosis, self.eps)
+        if scene.time.adaptive:     # (fixed steps are the user's schedule)
+            self.state_checks.append(Stagnation(scene.time, scene.error_control,
+                                                scene.limits.max_steps_ahead))
         self.energy_checks = checks_mod.energy_checks(scene, stepper.matrix_free)
         self.t = 0.0
         self.E0 = None

@@ -12,7 +12,6 @@ The TOML tables are checked and completed here; the result is a frozen run.scene
 from __future__ import annotations
 
 import copy
-import difflib
 from pathlib import Path
 
 from forms.fields import KINDS
@@ -22,13 +21,8 @@ from run.scene.scene import Scene
 from run.scene.schema import (CURVED_ONLY, FLAT_ONLY, INT64, MAX_PETSC_ENTRIES, MAX_STRING, NUM,
                               SCHEMA, type_name)
 from run.scene.terms import terms_checks, terms_table
-from run.scene.tomltext import abbreviate, show
+from run.scene.tomltext import abbreviate, show, suggest
 from run.surfaces import SURFACES
-
-
-def _suggest(name, options):
-    close = difflib.get_close_matches(name, options, n=1)
-    return f"; did you mean {close[0]!r}?" if close else ""
 
 
 def defaults() -> dict:
@@ -90,7 +84,7 @@ def validate(data: dict, base: Path | None = None) -> Scene:
     for sec, table in data.items():
         if sec not in SCHEMA:
             raise InputError(f"unknown scene section [{abbreviate(str(sec), 40)}]"
-                             f"{_suggest(sec, SCHEMA)} (sections: {', '.join(SCHEMA)})")
+                             f"{suggest(sec, SCHEMA)} (sections: {', '.join(SCHEMA)})")
         if not isinstance(table, dict):
             raise InputError(f"[{sec}] must be a table, not {show(table)}")
         if sec == "terms":
@@ -109,7 +103,7 @@ def validate(data: dict, base: Path | None = None) -> Scene:
         for k, v in table.items():
             if k not in SCHEMA[sec]:
                 raise InputError(f"unknown key '{sec}.{abbreviate(k, 40)}'"
-                                 f"{_suggest(k, SCHEMA[sec])} "
+                                 f"{suggest(k, SCHEMA[sec])} "
                                  f"(allowed in [{sec}]: {', '.join(SCHEMA[sec])})")
             out[sec][k] = _check_value(sec, k, v)
             given.add((sec, k))

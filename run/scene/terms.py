@@ -21,12 +21,7 @@ from forms.energies import TERMS
 from forms.fields import KINDS
 from run.process.errors import InputError
 from run.scene.schema import NUM, SCHEMA, Key
-from run.scene.tomltext import abbreviate, show
-
-
-def suggest(name, options):
-    from run.scene.checks import _suggest
-    return _suggest(name, options)
+from run.scene.tomltext import abbreviate, show, suggest
 
 
 def check_key(label, key, v):

@@ -4,6 +4,7 @@ long inputs abbreviated so that an error stays one readable line."""
 from __future__ import annotations
 
 import datetime
+import difflib
 import math
 
 MAX_SHOWN = 80      # characters of a value shown in a message
@@ -69,3 +70,9 @@ def abbreviate(text: str, limit: int = MAX_SHOWN) -> str:
 def show(v) -> str:
     """A value for a message: TOML spelling, at most about MAX_SHOWN characters."""
     return abbreviate(toml_value(v))
+
+
+def suggest(name: str, options) -> str:
+    """"; did you mean 'x'?" for the closest of ``options`` to a mistyped ``name``, or ""."""
+    close = difflib.get_close_matches(name, list(options), n=1)
+    return f"; did you mean {close[0]!r}?" if close else ""
