@@ -284,11 +284,12 @@ BAD = [
     Case("compare-out-is-a-batch-folder", ["r", "--out", "b"], 2,
          ("--out b is a batch folder", "energies.png"), "outdir.check_compare_out",
          lambda cwd: _finished_run(cwd / "r", cwd / "b"), module="run.compare", out=None,
-         allow_outside=("summary.json", "energy.csv", "batch.md", "energies.png")),
+         allow_outside=("summary.json", "energy.csv", "checkpoint.npz", "batch.md",
+                        "energies.png")),
     Case("compare-out-is-a-run-folder", ["r", "--out", "r"], 2,
          ("--out r is a run folder",), "outdir.check_compare_out",
          lambda cwd: _finished_run(cwd / "r"), module="run.compare", out=None,
-         allow_outside=("summary.json", "energy.csv")),
+         allow_outside=("summary.json", "energy.csv", "checkpoint.npz")),
     Case("petsc-ts-max-time", [SCENE1, "-gf_ts_max_time", "5"] + FAST, 2,
          ("-gf_ts_max_time would have no effect", "set time.t_end"),
          "options.overridden_option (stepper)", status="failed", stop="bad-input"),
@@ -1086,7 +1087,8 @@ def test_compare_writes_to_its_own_default_folder_not_over_a_run(tmp_path):
     _finished_run(cwd / "r1")
     before = {p: p.stat().st_mtime_ns for p in (cwd / "r1").iterdir()}
     r = run(tmp_path, ["r1"], module="run.compare", out=None)
-    check(r, 0, out="results/compare", allow_outside=("summary.json", "energy.csv"))
+    check(r, 0, out="results/compare",
+          allow_outside=("summary.json", "energy.csv", "checkpoint.npz"))
     assert {p.name for p in cwd.iterdir()} == {"r1", "results"}
     assert {p.name for p in (cwd / "results" / "compare").iterdir()} == {"energies.png",
                                                                           "compare.md"}
