@@ -34,6 +34,13 @@ GUARDS = {
     "test_output_folder_that_disappears": "outdir.check + driver.run._finish",
     "test_energy_log_replaced_by_another_program": "outdir.check (inode of energy.csv)",
     "test_batch_member_name_under_mpirun": "scene.sweep.NAME",
+    "test_issue21_extension_help_describes_the_extension": "api.main (prog, description)",
+    "test_steady_stop_ends_a_run_with_a_huge_t_end": "driver.steady.SteadyWatch",
+    "test_stagnating_steps_stop_with_the_cause": "driver.stagnation.Stagnation",
+    "test_a_ts_type_override_is_said_and_recorded": "options.scheme_used + driver.run warning",
+    "test_compare_writes_to_its_own_default_folder_not_over_a_run":
+        "compare: results/compare + outdir.check_compare_out",
+    "test_sigterm_during_compilation_ends_the_compiler": "signals (set-up) + process.children",
 }
 UNCHECKED = [  # cases whose checks are on files, not on an error line
     ("test_closed_stdout_is_not_an_error", "0", "(no line; the run completes)",
@@ -49,6 +56,10 @@ UNCHECKED = [  # cases whose checks are on files, not on an error line
     ("test_full_disk_stops_cleanly_and_keeps_whole_rows[full-during-energy-csv]", "3",
      "gaugeflow: stopped: cannot write .../energy.csv: No space left on device ...; kept: "
      "energy.csv with N of the N+1 rows", "outdir.AppendLog (cut a partial row)"),
+    ("test_full_disk_keeps_the_last_whole_checkpoint", "3",
+     "gaugeflow: stopped: ... No space left on device ...; the last whole checkpoint.npz is "
+     "kept and a copy of the folder continues from it (--restart)",
+     "output.checkpoint (in-memory zip, atomic rename)"),
     ("test_signal_to_mpirun_stops_both_ranks_cleanly[SIGTERM|SIGINT]", "1 (mpirun)",
      "summary.json: stopped, kind signal; energy.csv whole; no temporary files",
      "signals + driver.stopping.Synchronizer on 2 ranks"),
@@ -57,7 +68,7 @@ UNCHECKED = [  # cases whose checks are on files, not on an error line
 
 def main():
     import test_faults as tf
-    guards = {c.id: c.guard for c in tf.BAD}
+    guards = {c.id: c.guard for c in tf.BAD + getattr(tf, "ISSUE21_TERMS", [])}
     guards.update({b[0]: b[3] for b in tf.BATCH_BAD})
     with tempfile.TemporaryDirectory() as d:
         report = Path(d) / "report.jsonl"
