@@ -201,7 +201,8 @@ def read(out: Path) -> tuple[dict, dict]:
     out = Path(out)
     path = out / NAME
     if not out.is_dir():
-        raise InputError(f"--restart {out}: no such folder; give the output folder of the run "
+        what = "is a file, not a folder" if out.exists() else "no such folder"
+        raise InputError(f"--restart {out}: {what}; give the output folder of the run "
                          "to continue")
     if not path.is_file():
         why = "it holds no run" if not (out / "summary.json").exists() else \
