@@ -65,3 +65,18 @@ def rates(values):
     """Observed orders log2(e_k / e_{k+1}) of a sequence halving the parameter."""
     v = np.asarray(values, dtype=float)
     return np.log2(v[:-1] / v[1:])
+
+
+def ldg_extension():
+    """The LdG-Helfrich extension script (run/extensions/ldg_helfrich.py) as a module, loaded
+    once per process under one name: importing it registers its energy term, which a second
+    load would register again."""
+    import importlib.util
+    name = "gaugeflow_ext_ldg_helfrich"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(
+            name, ROOT / "run/extensions/ldg_helfrich.py")
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod
+        spec.loader.exec_module(mod)
+    return sys.modules[name]

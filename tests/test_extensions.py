@@ -4,7 +4,6 @@ script (serial and mpirun -n 2, the same energies), the run's energy law, and no
 in the package."""
 from __future__ import annotations
 
-import importlib.util
 import math
 import os
 import shutil
@@ -16,7 +15,7 @@ import pytest
 
 from run import api
 
-from conftest import ROOT
+from conftest import ROOT, ldg_extension
 
 SCRIPT = ROOT / "run/extensions/ldg_helfrich.py"
 SCENE = ROOT / "run/scenes/sphere_ldg_helfrich.toml"
@@ -24,14 +23,7 @@ SHORT = ["--set", "time.adaptive=false", "--set", "time.dt=1e-3", "--set", "time
          "--set", "output.plots=false", "--set", "output.vtk=false", "--set", "output.times=[]"]
 
 
-def extension():
-    name = "gaugeflow_ext_ldg_helfrich"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, SCRIPT)
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules[name]
+extension = ldg_extension
 
 
 @pytest.mark.parametrize("block", ["q", "u", "nh"])

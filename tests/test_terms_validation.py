@@ -4,12 +4,10 @@ copy), the term's own bounds, unknown coefficients with a suggestion, wrong type
 given twice; register_term checks a definition, api.make_term its numbers."""
 from __future__ import annotations
 
-import importlib.util
-import sys
 
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, ldg_extension
 from forms.energies import (TERMS, EnergyTerm, Helfrich, TermDefinitionError,
                             check_definition)
 from run import api
@@ -17,22 +15,12 @@ from run import scene as scene_mod
 from run.process.errors import InputError
 from run.scene.schema import SCHEMA
 
-SCRIPT = ROOT / "run/extensions/ldg_helfrich.py"
 LDG = ROOT / "run/scenes/sphere_ldg_helfrich.toml"
 FO = ROOT / "run/scenes/sphere_fo_helfrich.toml"
 Q_FIXED = ROOT / "run/scenes/sphere_qtensor_fixed.toml"
 
 
-def extension():
-    """The LdG-Helfrich script as a module (registers ldg_coupling once per process; the same
-    module name as tests/test_extensions.py)."""
-    name = "gaugeflow_ext_ldg_helfrich"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, SCRIPT)
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules[name]
+extension = ldg_extension
 
 
 def refused(path, *overrides) -> str:
