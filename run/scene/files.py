@@ -2,11 +2,10 @@
 overrides, before validation (run.scene.checks)."""
 from __future__ import annotations
 
-import os
-import stat
 import tomllib
 from pathlib import Path
 
+from run.process.boundedfile import Refused, read_bounded
 from run.process.errors import InputError
 from run.scene.schema import MAX_SCENE_BYTES, SCHEMA
 from run.scene.tomltext import abbreviate
@@ -51,24 +50,17 @@ def apply_override(data: dict, assignment: str):
 def read_text(path: Path, what: str = "scene") -> str:
     """The text of a scene or sweep file: a regular file of at most MAX_SCENE_BYTES, UTF-8."""
     try:
-        st = os.stat(path)
-    except OSError as e:
-        raise InputError(f"cannot read {what} {str(path)!r}: {e.strerror}") from None
-    if stat.S_ISDIR(st.st_mode):
-        raise InputError(f"{what} {str(path)!r} is a folder, not a TOML file")
-    if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"{what} {str(path)!r} is not a regular file (a device, pipe or "
-                         "socket); give a TOML file")
-    if st.st_size > MAX_SCENE_BYTES:
-        raise InputError(f"{what} {str(path)!r} has {st.st_size} bytes; {what} files are at "
-                         f"most {MAX_SCENE_BYTES >> 10} kB (the shipped ones have ~2 kB)")
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read(MAX_SCENE_BYTES + 1)
-    except OSError as e:
-        raise InputError(f"cannot read {what} {str(path)!r}: {e.strerror}") from None
-    if len(raw) > MAX_SCENE_BYTES:
-        raise InputError(f"{what} {str(path)!r} is larger than {MAX_SCENE_BYTES >> 10} kB")
+        raw = read_bounded(path, MAX_SCENE_BYTES)
+    except Refused as r:
+        name = f"{what} {str(path)!r}"
+        raise InputError({
+            "folder": f"{name} is a folder, not a TOML file",
+            "special": f"{name} is not a regular file (a device, pipe or socket); give a TOML "
+                       "file",
+            "too-large": f"{name} has {r.size} bytes; {what} files are at most "
+                         f"{MAX_SCENE_BYTES >> 10} kB (the shipped ones have ~2 kB)",
+            "grew": f"{name} is larger than {MAX_SCENE_BYTES >> 10} kB",
+        }.get(r.kind, f"cannot read {name}: {r.detail}")) from None
     try:
         return raw.decode("utf-8")
     except UnicodeDecodeError as e:

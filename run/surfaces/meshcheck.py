@@ -33,12 +33,11 @@ angle with output.min_angle at t = 0.
 """
 from __future__ import annotations
 
-import os
-import stat
 from dataclasses import dataclass
 
 import numpy as np
 
+from run.process.boundedfile import Refused, read_bounded
 from run.process.errors import InputError
 
 DEFAULT_MAX_BYTES = 64 << 20      # limits.max_mesh_bytes (the shipped capsule_p2.msh: 250 kB)
@@ -83,30 +82,16 @@ def read_text(path, max_bytes: int = DEFAULT_MAX_BYTES) -> str:
     text. Opened with O_NONBLOCK and checked with fstat, so a FIFO or a device is refused
     without blocking and never read."""
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
-    except OSError as e:
-        if os.path.isdir(path):
-            raise MeshError("is a folder, not a mesh file") from None
-        raise MeshError(f"cannot be read: {e.strerror}") from None
-    st = os.fstat(fd)
-    if not stat.S_ISREG(st.st_mode):
-        os.close(fd)
-        if stat.S_ISDIR(st.st_mode):
-            raise MeshError("is a folder, not a mesh file")
-        raise MeshError("is not a regular file (a device, pipe or socket); give a gmsh .msh "
-                        "file")
-    with os.fdopen(fd, "rb") as fh:
-        if st.st_size > max_bytes:
-            raise MeshError(f"has {st.st_size} bytes ({_size(st.st_size)}), more than "
-                            f"limits.max_mesh_bytes = {max_bytes} ({_size(max_bytes)}); use a "
-                            "coarser mesh or raise limits.max_mesh_bytes")
-        try:
-            os.set_blocking(fd, True)
-            raw = fh.read(max_bytes + 1)
-        except OSError as e:
-            raise MeshError(f"cannot be read: {e.strerror}") from None
-    if len(raw) > max_bytes:
-        raise MeshError(f"grew beyond limits.max_mesh_bytes = {max_bytes} while it was read")
+        raw = read_bounded(path, max_bytes)
+    except Refused as r:
+        raise MeshError({
+            "folder": "is a folder, not a mesh file",
+            "special": "is not a regular file (a device, pipe or socket); give a gmsh .msh file",
+            "too-large": f"has {r.size} bytes ({_size(r.size)}), more than "
+                         f"limits.max_mesh_bytes = {max_bytes} ({_size(max_bytes)}); use a "
+                         "coarser mesh or raise limits.max_mesh_bytes",
+            "grew": f"grew beyond limits.max_mesh_bytes = {max_bytes} while it was read",
+        }.get(r.kind, f"cannot be read: {r.detail}")) from None
     if not raw.strip():
         raise MeshError("is empty")
     binary = _binary_format(raw)
