@@ -152,9 +152,11 @@ def prepare(path, comm, overwrite: bool, patterns=RUN_FILES, what: str = "--out"
 _counter = [0]
 
 
-def atomic_write(path, write, binary: bool = False):
+def atomic_write(path, write, binary: bool = False, durable: bool = False):
     """Write ``path`` through ``write(fh)`` into a hidden temporary file next to it, then
-    rename it into place (atomic on POSIX). Raises OSError; never leaves the temporary."""
+    rename it into place (atomic on POSIX). ``durable``: the file is fsynced before the
+    rename and the folder after it, so that the new file survives a crash of the machine
+    (a checkpoint). Raises OSError; never leaves the temporary."""
     path = Path(path)
     _counter[0] += 1
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{_counter[0]}.tmp")
@@ -162,12 +164,27 @@ def atomic_write(path, write, binary: bool = False):
         with open(tmp, "wb" if binary else "w", **({} if binary else {"newline": ""})) as fh:
             write(fh)
             fh.flush()
+            if durable:
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
+        if durable:
+            _fsync_folder(path.parent)
     finally:
         try:
             tmp.unlink()
         except OSError:
             pass
+
+
+def _fsync_folder(folder: Path):
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError:
+        pass    # (a folder that cannot be synced: the rename itself has happened)
 
 
 def atomic_text(path, text: str):
@@ -231,14 +248,15 @@ class OutputFolder:
             return False
 
     # -- atomic writes ------------------------------------------------------------------------
-    def atomic(self, name: str, write, binary: bool = False) -> bool:
+    def atomic(self, name: str, write, binary: bool = False, durable: bool = False) -> bool:
         """Write ``name`` through ``write(fh)`` into a hidden temporary file, then rename it
-        into place. Returns False (and records the failure) if it could not be written."""
+        into place (``durable``: see atomic_write). Returns False (and records the failure)
+        if it could not be written."""
         if self.rank != 0:
             return True
         target = self.path / name
         try:
-            atomic_write(target, write, binary)
+            atomic_write(target, write, binary, durable)
             return True
         except OSError as e:
             self._fail(target, e)

@@ -24,7 +24,6 @@ import copy
 import hashlib
 import io
 import json
-import os
 import zipfile
 from pathlib import Path
 
@@ -165,33 +164,10 @@ def write(folder, comm, header: dict, keys: np.ndarray, vecs: dict, bs: int,
 
 
 def _atomic_npz(folder, arrays: dict) -> bool:
-    target = folder.path / NAME
-    tmp = folder.path / f".{NAME}.{os.getpid()}.tmp"
     buf = io.BytesIO()       # (zipped in memory: a zip file cut by a full disk raises
     np.savez(buf, **arrays)  # again when it is garbage-collected)
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(buf.getbuffer())
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-        try:
-            fd = os.open(folder.path, os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-        except OSError:
-            pass
-        return True
-    except OSError as e:
-        folder._fail(target, e)
-        return False
-    finally:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
+    return folder.atomic(NAME, lambda fh: fh.write(buf.getbuffer()), binary=True,
+                         durable=True)
 
 
 # -- reading ----------------------------------------------------------------------------------
