@@ -52,7 +52,7 @@ class Checkpoints:
                 shim()
             except InputError as e:
                 self.enabled = False
-                self.run._warn(f"no checkpoints: {e}")
+                self.run.warn(f"no checkpoints: {e}")
         self.keys = ckpt.node_keys(problem.W, problem.mesh, problem.degree)
         self.mesh_digest = ckpt.mesh_fingerprint(problem.mesh)
 
@@ -151,7 +151,7 @@ class Checkpoints:
         """A checkpoint of the boundary the stepper marked last (``rewind``: a failed step
         came after it). Returns whether it was written (the same on every rank)."""
         r = self.run
-        if not self.enabled or r.stepper is None or r.stepper._mark is None:
+        if not self.enabled or r.stepper is None or not r.stepper.marked:
             return False
         t0 = time.perf_counter()
         loop = r.loop

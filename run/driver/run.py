@@ -220,6 +220,10 @@ class Run:
                      f"geometry, h = {p.surface.h:.3g}), motion {f.motion}")
         return f"{field}, {where}"
 
+    def warn(self, msg: str):
+        """A warning (for the run's collaborators): see _warn."""
+        self._warn(msg)
+
     def _warn(self, msg: str):
         """A warning: kept in summary.json and printed once, on stderr."""
         self.warnings.append(msg)

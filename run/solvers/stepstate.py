@@ -157,6 +157,11 @@ class Checkpointable:
         self._P_at = (self._P_at[0], self._P_at[1], float(shift))
 
     # -- checkpoints (run.solvers.stepstate) -------------------------------------------------
+    @property
+    def marked(self) -> bool:
+        """A boundary has been marked (there is a state to checkpoint)."""
+        return self._mark is not None
+
     def mark(self):
         """At the top of the time loop (a step boundary): what a checkpoint would hold."""
         if not self.checkpointing:
