@@ -256,3 +256,38 @@ def test_auto_compresses_the_lu_of_large_2d_problems(monkeypatch):
     monkeypatch.setattr(run.solvers.linear, "BLR_MIN_UNKNOWNS", 0)
     assert resolve(sc2, p2) == "lu-blr"
     assert resolve(sc1, p1) == "lu"
+
+
+@pytest.mark.parametrize("case", ["sphere-helfrich", "flat-large-steps"])
+def test_jacobian_skipping_zeros_keeps_the_pattern_and_the_values(case):
+    """The Jacobian's assembly skips zero values after the first one
+    (GradientFlow.assemble_jacobian): at a second, generic state (random y, ydot and shift)
+    it equals a fresh assembly that inserts every entry, and the pattern stays the whole
+    preallocated one. Skipping zeros from the first assembly on would compress the pattern
+    to the nonzeros of the symmetric initial state and drop entries later (on the sphere:
+    0.27 of the 1.45 million entries, 90 % of the norm lost)."""
+    import dolfinx.fem.petsc as fem_petsc
+    from petsc4py import PETSc
+    from run.problem import set_initial_state
+    sc = scene({k: dict(v) for k, v in CASES[case].items()})
+    from run.problem import build_problem
+    p = build_problem(sc)
+    set_initial_state(p, sc)
+    A = p.create_jacobian()
+    p.assemble_jacobian(A)
+    rng = np.random.default_rng(7 + MPI.COMM_WORLD.rank)
+    for f in (p.y, p.ydot):
+        f.x.array[:] += 1e-2 * rng.standard_normal(f.x.array.shape)
+        f.x.scatter_forward()
+    p.shift.value = 1e3
+    p.assemble_jacobian(A)
+    full = fem_petsc.create_matrix(p.J_parts[0])
+    full.zeroEntries()
+    for a in p.J_parts:
+        fem_petsc.assemble_matrix(full, a)
+    full.assemble()
+    assert A.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)["nz_used"] == \
+        full.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)["nz_used"]
+    D = full.copy()
+    D.axpy(-1.0, A)
+    assert full.norm() > 0 and D.norm() == 0.0
