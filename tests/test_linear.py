@@ -262,8 +262,8 @@ def test_auto_compresses_the_lu_of_large_2d_problems(monkeypatch):
 def test_jacobian_skipping_zeros_keeps_the_pattern_and_the_values(case):
     """The Jacobian's assembly skips zero values after the first one
     (GradientFlow.assemble_jacobian): at a second, generic state (random y, ydot and shift)
-    it equals a fresh assembly that inserts every entry, and the pattern stays the whole
-    preallocated one. Skipping zeros from the first assembly on would compress the pattern
+    it equals a fresh assembly that inserts every entry (bitwise on one rank, to round-off on
+    several), and the pattern stays the whole preallocated one. Skipping zeros from the first assembly on would compress the pattern
     to the nonzeros of the symmetric initial state and drop entries later (on the sphere:
     0.27 of the 1.45 million entries, 90 % of the norm lost)."""
     import dolfinx.fem.petsc as fem_petsc
@@ -290,4 +290,10 @@ def test_jacobian_skipping_zeros_keeps_the_pattern_and_the_values(case):
         full.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)["nz_used"]
     D = full.copy()
     D.axpy(-1.0, A)
-    assert full.norm() > 0 and D.norm() == 0.0
+    assert full.norm() > 0
+    if MPI.COMM_WORLD.size == 1:
+        assert D.norm() == 0.0
+    else:
+        # (off-process contributions reach their owner without the zeros, and are summed in
+        # another order: 2.7e-17 relative on 2 ranks)
+        assert D.norm() <= 1e-14 * full.norm()

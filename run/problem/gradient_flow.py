@@ -161,7 +161,8 @@ class GradientFlow:
         every entry and so fixes the whole preallocated pattern (a first assembly without
         the zeros would compress the pattern to the nonzeros of that one state and later
         drop entries), zero values are skipped: FO-Helfrich sphere, 642 vertices, 827 ms
-        then 291 ms, the same matrix bitwise; the pattern, and so the factorization's
+        then 291 ms, the same matrix (bitwise on one rank; on several the off-process
+        contributions are summed in another order); the pattern, and so the factorization's
         analysis, is unchanged."""
         if not self.exact_jacobian:
             self.y_frozen.x.array[:] = self.y.x.array
