@@ -260,17 +260,18 @@ def test_auto_compresses_the_lu_of_large_2d_problems(monkeypatch):
 
 @pytest.mark.parametrize("case", ["sphere-helfrich", "flat-large-steps"])
 def test_jacobian_skipping_zeros_keeps_the_pattern_and_the_values(case):
-    """The Jacobian's assembly skips zero values after the first one
-    (GradientFlow.assemble_jacobian): at a second, generic state (random y, ydot and shift)
-    it equals a fresh assembly that inserts every entry (bitwise on one rank, to round-off on
-    several), and the pattern stays the whole preallocated one. Skipping zeros from the first assembly on would compress the pattern
-    to the nonzeros of the symmetric initial state and drop entries later (on the sphere:
-    0.27 of the 1.45 million entries, 90 % of the norm lost)."""
+    """The Jacobian's assembly skips zero values (GradientFlow.create_jacobian inserts the
+    whole pattern first): at a second, generic state (random y, ydot and shift) it equals a
+    fresh assembly that inserts every entry (bitwise on one rank, to round-off on several),
+    the pattern stays the whole preallocated one, and a new matrix assembled at that state
+    equals the reused one bitwise on any number of ranks (a restart's first assembly is
+    another run's n-th). Skipping zeros without the pattern inserted first would compress it
+    to the nonzeros of the symmetric initial state and drop entries later (on the sphere at
+    642 vertices: 0.27 of the 1.45 million entries, 90 % of the norm lost)."""
     import dolfinx.fem.petsc as fem_petsc
     from petsc4py import PETSc
-    from run.problem import set_initial_state
+    from run.problem import build_problem, set_initial_state
     sc = scene({k: dict(v) for k, v in CASES[case].items()})
-    from run.problem import build_problem
     p = build_problem(sc)
     set_initial_state(p, sc)
     A = p.create_jacobian()
@@ -281,13 +282,18 @@ def test_jacobian_skipping_zeros_keeps_the_pattern_and_the_values(case):
         f.x.scatter_forward()
     p.shift.value = 1e3
     p.assemble_jacobian(A)
+    new = p.create_jacobian()
+    p.assemble_jacobian(new)
     full = fem_petsc.create_matrix(p.J_parts[0])
     full.zeroEntries()
     for a in p.J_parts:
         fem_petsc.assemble_matrix(full, a)
     full.assemble()
-    assert A.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)["nz_used"] == \
-        full.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)["nz_used"]
+    nz = [M.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)["nz_used"] for M in (A, new, full)]
+    assert nz[0] == nz[1] == nz[2], nz
+    D = new.copy()
+    D.axpy(-1.0, A)
+    assert D.norm() == 0.0
     D = full.copy()
     D.axpy(-1.0, A)
     assert full.norm() > 0

@@ -148,8 +148,13 @@ class GradientFlow:
         return "observer" in self.ufl.rates
 
     def create_jacobian(self):
-        """The Jacobian's matrix, with the sparsity of the whole mixed element."""
-        return fem_petsc.create_matrix(self.J_parts[0])
+        """The Jacobian's matrix: the sparsity of the whole mixed element, every entry of it
+        present (an explicit zero), and zero values skipped from then on (see
+        assemble_jacobian)."""
+        A = fem_petsc.create_matrix(self.J_parts[0])
+        _insert_pattern(A, self.W)
+        A.setOption(PETSc.Mat.Option.IGNORE_ZERO_ENTRIES, True)
+        return A
 
     def assemble_jacobian(self, A):
         """A := dF/dy + shift dF/dydot at the state (A's entries are replaced); with the
@@ -157,13 +162,12 @@ class GradientFlow:
 
         Every kernel of J_parts (one per block row) returns the element matrix of the whole
         mixed element, mostly zeros outside its row, and PETSc's search for each entry's
-        place in its row was most of the assembly. After A's first assembly, which inserts
-        every entry and so fixes the whole preallocated pattern (a first assembly without
-        the zeros would compress the pattern to the nonzeros of that one state and later
-        drop entries), zero values are skipped: FO-Helfrich sphere, 642 vertices, 827 ms
-        then 291 ms, the same matrix (bitwise on one rank; on several the off-process
-        contributions are summed in another order); the pattern, and so the factorization's
-        analysis, is unchanged."""
+        place in its row was most of the assembly. A matrix of create_jacobian skips zero
+        values: FO-Helfrich sphere, 642 vertices, 827 ms then 291 ms, the same matrix. Its
+        pattern is the whole preallocated one, fixed before the first assembly, so the
+        factorization's analysis is unchanged and every assembly sums the same values in the
+        same order (a restart, whose first assembly is another run's n-th, stays bitwise on
+        several ranks too)."""
         if not self.exact_jacobian:
             self.y_frozen.x.array[:] = self.y.x.array
             self.y_frozen.x.scatter_forward()
@@ -171,7 +175,6 @@ class GradientFlow:
         for a in self.J_parts:
             fem_petsc.assemble_matrix(A, a)
         A.assemble()
-        A.setOption(PETSc.Mat.Option.IGNORE_ZERO_ENTRIES, True)
 
     # -- the algebraic blocks, the semi-discrete velocity --------------------------------------
     def _project_block(self, name: str, rhs: str):
@@ -328,3 +331,21 @@ class GradientFlow:
                 f"{c.stiffness:g} (penalty)" for c in self.constraints],
             "energy_terms": self.energy.describe(),
         }
+
+
+def _insert_pattern(A, W):
+    """An explicit zero in every entry that the cell integrals over W x W insert (the
+    element matrices of the owned cells), then A assembled. Skipping zeros from a first
+    assembly on would compress A's pattern to the nonzeros of that one state (272 764 of
+    1 452 168 entries at the symmetric initial state of the FO-Helfrich sphere) and later
+    assemblies would drop entries."""
+    bs = W.dofmap.bs
+    zeros = None
+    for c in range(compat.num_cells_local(W.mesh)):
+        dofs = compat.cell_dofs(W, c)
+        idx = (dofs[:, None] * bs + np.arange(bs)).ravel().astype(PETSc.IntType) \
+            if bs > 1 else dofs.astype(PETSc.IntType)
+        if zeros is None or zeros.size != idx.size ** 2:
+            zeros = np.zeros(idx.size ** 2, dtype=PETSc.ScalarType)
+        A.setValuesLocal(idx, idx, zeros, addv=PETSc.InsertMode.ADD_VALUES)
+    A.assemble()
