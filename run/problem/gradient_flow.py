@@ -341,13 +341,10 @@ def _insert_pattern(A, W):
     assembly on would compress A's pattern to the nonzeros of that one state (272 764 of
     1 452 168 entries at the symmetric initial state of the FO-Helfrich sphere) and later
     assemblies would drop entries."""
-    bs = W.dofmap.bs
-    zeros = None
+    bs, offsets, zeros = W.dofmap.bs, np.arange(W.dofmap.bs), None
     for c in range(compat.num_cells_local(W.mesh)):
-        dofs = compat.cell_dofs(W, c)
-        idx = (dofs[:, None] * bs + np.arange(bs)).ravel().astype(PETSc.IntType) \
-            if bs > 1 else dofs.astype(PETSc.IntType)
-        if zeros is None or zeros.size != idx.size ** 2:
+        idx = (compat.cell_dofs(W, c)[:, None] * bs + offsets).ravel().astype(PETSc.IntType)
+        if zeros is None:   # (every cell has the element's dofs)
             zeros = np.zeros(idx.size ** 2, dtype=PETSc.ScalarType)
         A.setValuesLocal(idx, idx, zeros, addv=PETSc.InsertMode.ADD_VALUES)
     A.assemble()
