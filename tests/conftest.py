@@ -9,13 +9,14 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from run.process.bootstrap import process_defaults  # noqa: E402
+from run.process.bootstrap import process_defaults, reproducible_vec_args  # noqa: E402
 
 process_defaults()  # BLAS threads per rank under mpirun, before PETSc loads BLAS
 
 import petsc4py  # noqa: E402
 
-petsc4py.init(sys.argv[:1])
+# (as the entry points do; -options_left 0: these are unused where no Vec is made)
+petsc4py.init(sys.argv[:1] + reproducible_vec_args([]) + ["-options_left", "0"])
 
 import logging  # noqa: E402
 

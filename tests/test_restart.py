@@ -46,15 +46,15 @@ def _env():
                 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMPI_MCA_rmaps_base_oversubscribe="1")
 
 
-def cli(entry, args, ranks=1, **kw):
+def cli(entry, args, ranks=1, env=None, **kw):
     cmd = [PY] + entry + args
     if ranks > 1:
         mpirun = shutil.which("mpirun")
         if mpirun is None:
             pytest.skip("no mpirun")
         cmd = [mpirun, "-n", str(ranks)] + cmd
-    return subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True,
-                          timeout=600, **kw)
+    return subprocess.run(cmd, cwd=ROOT, env=dict(_env(), **(env or {})), capture_output=True,
+                          text=True, timeout=600, **kw)
 
 
 def rows(path: Path) -> int:
@@ -96,8 +96,8 @@ def reference(tmp_path_factory):
     return get
 
 
-def _restart(entry, out: Path, *extra, ranks=1):
-    r = cli(entry, ["--restart", str(out)] + list(extra), ranks=ranks)
+def _restart(entry, out: Path, *extra, ranks=1, env=None):
+    r = cli(entry, ["--restart", str(out)] + list(extra), ranks=ranks, env=env)
     assert r.returncode == 0, r.stderr
     return r
 
@@ -125,6 +125,28 @@ def test_sigterm_then_restart_is_bitwise(name, reference, tmp_path):
     same_outputs(ref, out)
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "completed" and s["restarts"][0]["t"] == header["t"]
+
+
+@pytest.mark.parametrize("layout", ["", "glibc.malloc.mmap_threshold=4096",
+                                    "glibc.malloc.top_pad=0"])
+def test_restart_is_bitwise_wherever_malloc_puts_the_vectors(layout, reference, tmp_path):
+    """A restarted process allocates its vectors elsewhere than the uninterrupted run, and
+    the numbers must not depend on that: the LdG extension stopped after 9 steps and
+    restarted under another glibc malloc layout (GLIBC_TUNABLES) writes the uninterrupted
+    run's files. On PETSc 3.22 (Debian 13) GMRES's VecMDot takes BLAS gemv when the Krylov
+    vectors happen to be adjacent and its own loops otherwise, which round differently;
+    without run.process.bootstrap.reproducible_vec_args this restart left the reference by
+    1 ulp at its first step (with the default layout, and without the zero-skipping
+    Jacobian under mmap_threshold=4096)."""
+    entry, args = SCENES["ldg"]
+    ref = reference("ldg")
+    out = tmp_path / "o"
+    r = cli(entry, args + QUIET + ["--out", str(out), "--set", "limits.max_steps=9"])
+    assert r.returncode == 3, r.stderr
+    assert rows(out / "energy.csv") == 10
+    _restart(entry, out, "--set", "limits.max_steps=100000",
+             env={"GLIBC_TUNABLES": layout} if layout else None)
+    same_outputs(ref, out)
 
 
 @pytest.mark.parametrize("name", list(SCENES))

@@ -166,9 +166,33 @@ def singleton_mpi_defaults():
         os.environ.setdefault("OMPI_MCA_ess_singleton_isolated", "1")
 
 
+#: PETSc options (global: PETSc reads them without a prefix when it creates a Vec) that
+#: make Krylov solves reproducible; see reproducible_vec_args
+REPRODUCIBLE_VEC = ("vec_mdot_use_gemv", "vec_maxpy_use_gemv")
+
+
+def reproducible_vec_args(petsc_args: list[str]) -> list[str]:
+    """``-vec_mdot_use_gemv 0 -vec_maxpy_use_gemv 0`` on PETSc 3.21 and later (Debian 13),
+    unless the command line sets them. From 3.21 PETSc computes VecMDot (GMRES's
+    orthogonalization) with BLAS gemv when the Krylov vectors happen to lie next to each
+    other in memory, and with its own loops otherwise. Where malloc puts them picks the path,
+    and the two round differently. So a restarted run, whose allocations are not the
+    uninterrupted run's, left it by 1 ulp in some runs: the LdG extension restarted after 9
+    steps did so in 5 of 5 runs with the zero-skipping Jacobian, and under
+    ``GLIBC_TUNABLES=glibc.malloc.mmap_threshold=4096`` without it (tests/test_restart.py).
+    With the loops only, it is bitwise under every allocation tried. PETSc 3.18 (Debian 12)
+    has only the loops."""
+    import petsc4py
+    if tuple(int(v) for v in petsc4py.__version__.split(".")[:2]) < (3, 21):
+        return []
+    given = {a.lstrip("-") for a in petsc_args if a.startswith("-")}
+    return [a for name in REPRODUCIBLE_VEC if name not in given for a in ("-" + name, "0")]
+
+
 def init_petsc(prog: str, petsc_args: list[str]):
     process_defaults()
     import petsc4py
+    petsc_args = petsc_args + reproducible_vec_args(petsc_args)
     if not any(a.lstrip("-") == "options_left" for a in petsc_args):
         # gaugeflow reports unused options itself, in one line (run.process.petsc_options); PETSc
         # 3.22 would also print its own block at exit, after the error line

@@ -13,6 +13,10 @@ import ctypes
 
 from petsc4py import PETSc
 
+# (global options read when a Vec is created, perhaps after the leftover check; set at
+# start-up by bootstrap.reproducible_vec_args)
+from run.process.bootstrap import REPRODUCIBLE_VEC
+
 PREFIX = "gf_"
 
 #: gaugeflow's own long options; a single-dash spelling of one of them is a typo
@@ -128,7 +132,7 @@ def unprefixed_leftovers(prefix: str = PREFIX) -> list[str]:
         return []
     out = []
     for name, value in left.items():
-        if name.startswith(prefix) or name in READ_AT_EXIT:
+        if name.startswith(prefix) or name in READ_AT_EXIT or name in REPRODUCIBLE_VEC:
             continue
         shown = f"-{name}" + (f" {value}" if value else "")
         if name in OUR_LONG_OPTIONS:
