@@ -260,8 +260,8 @@ def test_auto_compresses_the_lu_of_large_2d_problems(monkeypatch):
 
 @pytest.mark.parametrize("case", ["sphere-helfrich", "flat-large-steps"])
 def test_jacobian_skipping_zeros_keeps_the_pattern_and_the_values(case):
-    """The Jacobian's assembly skips zero values where compat.skip_zero_entries allows it
-    (GradientFlow.create_jacobian inserts the whole pattern first): at a second, generic state (random y, ydot and shift) it equals a
+    """The Jacobian's assembly skips zero values (GradientFlow.create_jacobian inserts the
+    whole pattern first): at a second, generic state (random y, ydot and shift) it equals a
     fresh assembly that inserts every entry (bitwise on one rank, to round-off on several),
     the pattern stays the whole preallocated one, and a new matrix assembled at that state
     equals the reused one bitwise on any number of ranks (a restart's first assembly is

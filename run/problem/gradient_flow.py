@@ -150,12 +150,10 @@ class GradientFlow:
     def create_jacobian(self):
         """The Jacobian's matrix: the sparsity of the whole mixed element, every entry of it
         present (an explicit zero), and zero values skipped from then on (see
-        assemble_jacobian), where the platform allows it (compat.skip_zero_entries: PETSc
-        3.18, Debian 12)."""
+        assemble_jacobian)."""
         A = fem_petsc.create_matrix(self.J_parts[0])
-        if compat.skip_zero_entries():
-            _insert_pattern(A, self.W)
-            A.setOption(PETSc.Mat.Option.IGNORE_ZERO_ENTRIES, True)
+        _insert_pattern(A, self.W)
+        A.setOption(PETSc.Mat.Option.IGNORE_ZERO_ENTRIES, True)
         return A
 
     def assemble_jacobian(self, A):

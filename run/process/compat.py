@@ -171,17 +171,6 @@ def eval_expression(e, mesh, cells: np.ndarray) -> np.ndarray:
     return e.eval(mesh, cells)
 
 
-def skip_zero_entries() -> bool:
-    """Whether the Jacobian's assembly may skip zero values (GradientFlow.create_jacobian).
-    Checked on PETSc 3.18 (Debian 12): the same matrices, and restarts bitwise. On PETSc
-    3.22 (Debian 13) the matrices are bitwise the same too, but with the option a restart of
-    the LdG extension left the uninterrupted run by 1 ulp at its first step in 8 of 16
-    test runs (tests/test_restart.py, 0 of 8 without it); the cause was not found, so there
-    every entry is inserted as before."""
-    from petsc4py import PETSc
-    return tuple(PETSc.Sys.getVersion()[:2]) == (3, 18)
-
-
 def versions() -> dict:
     """Versions of everything the numbers depend on, for summary.json."""
     import sys
