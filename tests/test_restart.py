@@ -149,6 +149,30 @@ def test_restart_is_bitwise_wherever_malloc_puts_the_vectors(layout, reference, 
     same_outputs(ref, out)
 
 
+@pytest.mark.parametrize("version, given, expected", [
+    ("3.18.5", [], []),                                 # (Debian 12: only PETSc's loops)
+    ("3.22.4", [], ["-vec_mdot_use_gemv", "0", "-vec_maxpy_use_gemv", "0"]),
+    ("3.22.4", ["-vec_mdot_use_gemv", "1"], ["-vec_maxpy_use_gemv", "0"]),   # the user's wins
+])
+def test_the_krylov_loops_are_chosen_at_start_up(monkeypatch, tmp_path, version, given,
+                                                 expected):
+    """reproducible_vec_args: PETSc 3.21 and later start without the GEMV path of VecMDot and
+    VecMAXPY, unless the command line sets it; this process (tests/conftest.py) and every
+    entry point start so, and a command line that sets it is accepted."""
+    import petsc4py
+    from petsc4py import PETSc
+    from run.process.bootstrap import reproducible_vec_args
+    if tuple(int(v) for v in petsc4py.__version__.split(".")[:2]) >= (3, 21):
+        assert PETSc.Options().getBool("vec_mdot_use_gemv") is False
+    monkeypatch.setattr(petsc4py, "__version__", version)
+    assert reproducible_vec_args(given) == expected
+    if given:
+        entry, args = SCENES["flat"]
+        r = cli(entry, args + QUIET + ["--set", "time.t_end=0.01", "--out",
+                                       str(tmp_path / "o")] + given)
+        assert r.returncode == 0, r.stderr
+
+
 @pytest.mark.parametrize("name", list(SCENES))
 def test_kill_after_a_periodic_checkpoint_then_restart_is_bitwise(name, reference, tmp_path):
     """SIGKILL (nothing written at the stop) after the first checkpoint of
