@@ -133,9 +133,8 @@ def test_restart_is_bitwise_wherever_malloc_puts_the_vectors(layout, reference, 
     """A restarted process allocates its vectors elsewhere than the uninterrupted run, and
     the numbers must not depend on that: the LdG extension stopped after 9 steps and
     restarted under another glibc malloc layout (GLIBC_TUNABLES) writes the uninterrupted
-    run's files. On PETSc 3.22 (Debian 13) GMRES's VecMDot takes BLAS gemv when the Krylov
-    vectors happen to be adjacent and its own loops otherwise, which round differently;
-    without run.process.bootstrap.reproducible_vec_args this restart left the reference by
+    run's files. On PETSc 3.22 (Debian 13) GMRES's VecMDot is by default one BLAS gemv over
+    the Krylov vectors, whose rounding depends on where they lie in memory; without run.process.bootstrap.reproducible_vec_args this restart left the reference by
     1 ulp at its first step (with the default layout, and without the zero-skipping
     Jacobian under mmap_threshold=4096)."""
     entry, args = SCENES["ldg"]

@@ -174,12 +174,13 @@ REPRODUCIBLE_VEC = ("vec_mdot_use_gemv", "vec_maxpy_use_gemv")
 def reproducible_vec_args(petsc_args: list[str]) -> list[str]:
     """``-vec_mdot_use_gemv 0 -vec_maxpy_use_gemv 0`` on PETSc 3.21 and later (Debian 13),
     unless the command line sets them. From 3.21 PETSc computes VecMDot (GMRES's
-    orthogonalization) with BLAS gemv when the Krylov vectors happen to lie next to each
-    other in memory, and with its own loops otherwise. Where malloc puts them picks the path,
-    and the two round differently. So a restarted run, whose allocations are not the
-    uninterrupted run's, left it by 1 ulp in some runs: the LdG extension restarted after 9
-    steps did so in 5 of 5 runs with the zero-skipping Jacobian, and under
-    ``GLIBC_TUNABLES=glibc.malloc.mmap_threshold=4096`` without it (tests/test_restart.py).
+    orthogonalization) by default with one BLAS gemv over the Krylov vectors, and its
+    rounding then depends on where malloc put them (whether they are adjacent, and so which
+    path is taken or how the gemv sums them; measured here, not traced into PETSc). So a
+    restarted run, whose allocations are not the uninterrupted run's, left it by 1 ulp in
+    some runs: the LdG extension restarted after 9 steps did so in 5 of 5 runs with the
+    zero-skipping Jacobian, and under ``GLIBC_TUNABLES=glibc.malloc.mmap_threshold=4096``
+    without it (tests/test_restart.py).
     With the loops only, it is bitwise under every allocation tried. PETSc 3.18 (Debian 12)
     has only the loops."""
     import petsc4py
