@@ -285,7 +285,7 @@ class Scene:
     @property
     def matrix_free(self) -> bool:
         """solver.jacobian: "auto" is matrix-free on closed surfaces, whose Jacobian costs
-        about 25 residuals (GradientFlow.assemble_jacobian), for the material observer; an observer's
+        about 30 residuals (GradientFlow.assemble_jacobian), for the material observer; an observer's
         Newton iteration does not converge with the matrix-free operator around the reused
         factorization on the moving sphere (DIVERGED_MAX_IT at every step) and converges
         quadratically with the assembled one: assembled."""

@@ -339,7 +339,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
                         "assembled every Newton iteration) or \"matrix-free\" (finite "
                         "differences of the residual, PETSc MFFD; only the reused preconditioner "
                         "is assembled); auto: assembled on the flat rectangle, matrix-free on "
-                        "closed surfaces, whose Jacobian costs about 25 residuals",
+                        "closed surfaces, whose Jacobian costs about 30 residuals",
                         _one_of(["auto", "assembled", "matrix-free"])),
     },
     "output": {
