@@ -303,3 +303,24 @@ def test_jacobian_skipping_zeros_keeps_the_pattern_and_the_values(case):
         # (off-process contributions reach their owner without the zeros, and are summed in
         # another order: 2.7e-17 relative on 2 ranks)
         assert D.norm() <= 1e-14 * full.norm()
+
+
+def test_the_jacobian_cost_benchmark_compares_the_same_matrices():
+    """python3 -m run.bench.jacobian_cost (the README's residuals per Jacobian) runs on a
+    scene with --set overrides and finds the zero-skipping matrix equal to the one that
+    inserts every entry (its times are printed, not asserted: a benchmark, not a timed test)."""
+    import json
+    import subprocess
+    import sys
+    from conftest import ROOT
+    r = subprocess.run([sys.executable, "-m", "run.bench.jacobian_cost",
+                        "run/scenes/sphere_fo_helfrich.toml", "--set", "surface.refinement=1"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    line = [ln for ln in r.stdout.splitlines() if ln.startswith("JACOBIAN_COST ")]
+    assert len(line) == 1, r.stdout
+    out = json.loads(line[0].split(" ", 1)[1])
+    assert out["dofs"] == 42 * 18 and out["ranks"] == 1
+    assert out["matrix_norm"] > 0 and out["difference_norm"] == 0.0
+    assert all(out[k] > 0 for k in ("residual_ms", "jacobian_skipping_zeros_ms",
+                                    "jacobian_every_entry_ms"))
