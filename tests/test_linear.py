@@ -309,6 +309,8 @@ def test_the_jacobian_cost_benchmark_compares_the_same_matrices():
     """python3 -m run.bench.jacobian_cost (the README's residuals per Jacobian) runs on a
     scene with --set overrides and finds the zero-skipping matrix equal to the one that
     inserts every entry (its times are printed, not asserted: a benchmark, not a timed test)."""
+    if MPI.COMM_WORLD.size > 1:
+        pytest.skip("a serial subprocess (a singleton MPI start inside mpirun fails)")
     import json
     import subprocess
     import sys
